@@ -1,0 +1,49 @@
+cmake_minimum_required(VERSION 3.0.2)
+project(freehand_us_guide)
+
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+
+find_package(catkin REQUIRED COMPONENTS
+  roscpp rospy std_msgs std_srvs geometry_msgs sensor_msgs visualization_msgs
+  tf2_ros tf2_eigen pcl_conversions message_generation)
+find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search features)
+find_package(Eigen3 REQUIRED)
+
+catkin_python_setup()
+
+add_message_files(FILES ScanPath.msg GuideStatus.msg)
+add_service_files(FILES EstimateScanPlane.srv)
+generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+
+catkin_package(
+  INCLUDE_DIRS include
+  LIBRARIES scan_plane_estimator
+  CATKIN_DEPENDS message_runtime roscpp rospy std_msgs std_srvs geometry_msgs sensor_msgs
+                 visualization_msgs tf2_ros tf2_eigen pcl_conversions
+  DEPENDS PCL EIGEN3)
+
+include_directories(include ${catkin_INCLUDE_DIRS} ${PCL_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})
+
+# --- scan_plane_estimator (C++): ROS-free core library, thin node, benchmark ---
+# (section owned by the C++ scan-plane estimator work)
+# --- end scan_plane_estimator ---
+
+catkin_install_python(PROGRAMS
+  scripts/calculation_node scripts/simulation_node scripts/operator_node scripts/probe_frames
+  scripts/confirm scripts/demo scripts/bench
+  DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(DIRECTORY config launch rviz meshes DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+  # Unit tests of the ROS-free core run under pytest; catkin_test_results counts its JUnit file.
+  set(PYTEST_XML ${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/pytest-unit.xml)
+  catkin_run_tests_target(pytest unit pytest-unit.xml
+    COMMAND "/usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test -q -p no:cacheprovider --junitxml=${PYTEST_XML}"
+    WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_rostest(test/guide_session.test)
+endif()

@@ -1,0 +1,18 @@
+# Progress of a guided scan session.
+std_msgs/Header header
+string phase                    # INITIAL, GUIDING, BLURRED, DONE
+float64 coverage                # known voxels / all voxels of the region of interest, in [0, 1]
+uint32 voxels_unknown
+uint32 voxels_background
+uint32 voxels_inclusion
+uint32 voxels_obstacle
+uint32 voxels_blurred           # known voxels whose observation was unreliable
+uint32 images_registered
+uint32 paths_suggested
+uint32 paths_completed
+string[] drop_reasons           # why inputs were rejected ...
+uint32[] drop_counts            # ... and how many of each
+float64 last_planning_time      # seconds spent on the last next-path decision
+uint32 current_path_id
+float64 current_path_progress   # fraction of the current path's poses reached, in [0, 1]
+string next_action              # the current suggestion in words

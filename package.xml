@@ -1,0 +1,48 @@
+<?xml version="1.0"?>
+<package format="3">
+  <name>freehand_us_guide</name>
+  <version>0.1.0</version>
+  <description>
+    Next-best-scan guidance for freehand 3D ultrasound: registers tracked B-mode images into a
+    voxel map, finds what is unknown, blurred or hidden in acoustic shadows, and suggests linear
+    and fan sweeps drawn in RViz. Ships a phantom and B-mode simulation, a simulated operator,
+    a PCL scan-plane estimator and volume reconstruction for 3D Slicer.
+  </description>
+  <maintainer email="dev@freehand-us-guide.invalid">freehand_us_guide developers</maintainer>
+  <license>BSD</license>
+
+  <buildtool_depend>catkin</buildtool_depend>
+
+  <build_depend>message_generation</build_depend>
+  <build_depend>libpcl-all-dev</build_depend>
+  <build_depend>eigen</build_depend>
+  <build_depend>pcl_conversions</build_depend>
+  <build_export_depend>message_runtime</build_export_depend>
+  <exec_depend>message_runtime</exec_depend>
+
+  <depend>roscpp</depend>
+  <depend>rospy</depend>
+  <depend>std_msgs</depend>
+  <depend>std_srvs</depend>
+  <depend>geometry_msgs</depend>
+  <depend>sensor_msgs</depend>
+  <depend>visualization_msgs</depend>
+  <depend>tf2_ros</depend>
+  <depend>tf2_eigen</depend>
+
+  <exec_depend>tf2_py</exec_depend>
+  <exec_depend>rosbag</exec_depend>
+  <exec_depend>rviz</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-nibabel</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <test_depend>rostest</test_depend>
+  <test_depend>rosunit</test_depend>
+  <test_depend>gtest</test_depend>
+  <test_depend>python3-pytest</test_depend>
+</package>

@@ -1,0 +1,1 @@
+"""Guidance for freehand 3D ultrasound: voxel map, planner, simulation and reconstruction."""

@@ -1,0 +1,49 @@
+"""Building the core's config dataclasses from plain mappings (YAML files, ROS parameters)."""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+
+def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, section: str) -> T:
+    """An instance of dataclass ``cls`` with the fields given in ``mapping``; defaults for the rest.
+
+    Unknown keys are an error naming ``section/key`` so a misspelt parameter is not ignored.
+    Lists become tuples; nested dataclass fields are built recursively. The result's
+    ``validate()`` runs when it has one.
+    """
+    mapping = dict(mapping or {})
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {', '.join(f'{section}/{k}' for k in unknown)}; "
+                         f"known: {', '.join(sorted(fields))}")
+    values = {}
+    for name, value in mapping.items():
+        default = _default(fields[name])
+        if dataclasses.is_dataclass(default) and isinstance(value, Mapping):
+            value = from_mapping(type(default), value, f"{section}/{name}")
+        elif isinstance(value, list):
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+        values[name] = value
+    instance = cls(**values)
+    if hasattr(instance, "validate"):
+        instance.validate()
+    return instance
+
+
+def _default(field: dataclasses.Field):
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return None
+
+
+def load_yaml(path: str) -> dict:
+    with open(path, encoding="utf-8") as stream:
+        return yaml.safe_load(stream) or {}

@@ -1,0 +1,126 @@
+"""Per-pixel classification of a B-mode image into voxel states (thesis §4.2, §5.1.5).
+
+- obstacle: scanning a column from the top, a bright shallow run (Fig. 4-5, area A) followed
+  by a dark run (area B). The pixels below the bright run are its acoustic *shadow*: they are
+  not evidence of anything and must not mark voxels known.
+- inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis).
+- background: everything else that carries data.
+- blurred (see docs/image_analysis.md): observed but unreliable, either because the local
+  signal is under a noise floor without a detected obstacle above (lost to attenuation), or
+  because the pixel lies on an inclusion boundary met by the beam at grazing incidence.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from . import voxel_state
+from .geometry import ImageGeometry
+from .validation import check_range
+
+
+@dataclass(frozen=True)
+class AnalysisConfig:
+    inclusion_threshold: int = 60       # 5×5 max above this is inclusion (thesis §5.1.5)
+    inclusion_window: int = 5           # pixels
+    obstacle_intensity: int = 200       # area A: at least this bright
+    obstacle_min_thickness: float = 4.0e-4  # m, thinner bright runs are speckle or specular lines
+    obstacle_max_depth: float = 0.05    # m, the bright run must start this shallow
+    shadow_intensity: float = 12.0      # area B: mean intensity at most this
+    shadow_length: float = 0.005        # m of dark signal required below the bright run
+    weak_signal: float = 6.0            # local mean below this (outside shadows) is blurred
+    weak_signal_window: int = 9         # pixels, box filter for the local mean
+    grazing_angle: float = 1.0472       # rad (60°): boundaries met more obliquely are blurred
+    contact_min_mean: float = 1.0       # a frame darker than this has no acoustic coupling
+
+    def validate(self) -> None:
+        check_range("inclusion_threshold", self.inclusion_threshold, 1, 254)
+        check_range("inclusion_window", self.inclusion_window, 1, 31)
+        check_range("obstacle_intensity", self.obstacle_intensity, 1, 255)
+        check_range("obstacle_min_thickness", self.obstacle_min_thickness, 0.0, 0.02)
+        check_range("obstacle_max_depth", self.obstacle_max_depth, 0.0, 0.5)
+        check_range("shadow_intensity", self.shadow_intensity, 0.0, 255.0)
+        check_range("shadow_length", self.shadow_length, 1e-4, 0.1)
+        check_range("weak_signal", self.weak_signal, 0.0, 255.0)
+        check_range("weak_signal_window", self.weak_signal_window, 1, 63)
+        check_range("grazing_angle", self.grazing_angle, 0.0, np.pi / 2)
+        check_range("contact_min_mean", self.contact_min_mean, 0.0, 255.0)
+
+
+@dataclass
+class FrameLabels:
+    """Voxel state per pixel (UNKNOWN where the pixel is no evidence) and the blurred mask."""
+
+    states: np.ndarray   # (rows, columns) uint8
+    blurred: np.ndarray  # (rows, columns) bool
+    shadow: np.ndarray   # (rows, columns) bool, below a detected obstacle
+
+
+class ImageAnalyzer:
+    def __init__(self, geometry: ImageGeometry, config: AnalysisConfig = AnalysisConfig()):
+        config.validate()
+        self.geometry = geometry
+        self.config = config
+        self._valid = geometry.fan_mask()
+        self._rows = np.arange(geometry.rows)[:, None]
+        # Beam direction per pixel in image coordinates (u, v): straight down for a linear
+        # probe, radial from the virtual apex for a curvilinear one.
+        x = geometry.column_offsets()[None, :] / geometry.spacing_u
+        depth = (geometry.row_depths()[:, None] + geometry.radius) / geometry.spacing_v
+        if geometry.kind == "linear":
+            x = np.zeros_like(x)
+        norm = np.hypot(x, depth) + 1e-12
+        self._beam_u = np.broadcast_to(x / norm, (geometry.rows, geometry.columns))
+        self._beam_v = np.broadcast_to(depth / norm, (geometry.rows, geometry.columns))
+
+    def has_contact(self, image: np.ndarray) -> bool:
+        return float(image.mean()) >= self.config.contact_min_mean
+
+    def analyze(self, image: np.ndarray) -> FrameLabels:
+        cfg = self.config
+        shadow, obstacle = self._obstacles(image)
+        window = np.ones((cfg.inclusion_window, cfg.inclusion_window), np.uint8)
+        inclusion = cv2.dilate(image, window) > cfg.inclusion_threshold
+        states = np.where(inclusion, voxel_state.INCLUSION, voxel_state.BACKGROUND).astype(np.uint8)
+        states[obstacle] = voxel_state.OBSTACLE
+        states[shadow | ~self._valid] = voxel_state.UNKNOWN
+
+        local_mean = cv2.blur(image.astype(np.float32), (cfg.weak_signal_window, cfg.weak_signal_window))
+        weak = (local_mean < cfg.weak_signal) & ~inclusion
+        blurred = (weak | self._grazing_boundary(inclusion)) & (states != voxel_state.UNKNOWN)
+        return FrameLabels(states=states, blurred=blurred, shadow=shadow)
+
+    def _obstacles(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Fig. 4-5 column rule: first bright run (A) then dark run (B); returns (shadow, obstacle)."""
+        cfg, geo = self.config, self.geometry
+        rows = geo.rows
+        bright = image >= cfg.obstacle_intensity
+        has_bright = bright.any(axis=0)
+        start = np.argmax(bright, axis=0)
+        after_start = (self._rows > start) & ~bright
+        end = np.where(after_start.any(axis=0), np.argmax(after_start, axis=0), rows)
+        thick = (end - start) * geo.spacing_v >= cfg.obstacle_min_thickness
+        shallow = start * geo.spacing_v <= cfg.obstacle_max_depth
+        length = max(1, int(round(cfg.shadow_length / geo.spacing_v)))
+        cumulative = np.vstack([np.zeros((1, geo.columns)), np.cumsum(image, axis=0, dtype=np.float64)])
+        stop = np.minimum(end + length, rows)
+        columns = np.arange(geo.columns)
+        dark_mean = (cumulative[stop, columns] - cumulative[end, columns]) / np.maximum(stop - end, 1)
+        full_length = stop - end == length
+        is_obstacle = has_bright & thick & shallow & full_length & (dark_mean <= cfg.shadow_intensity)
+        obstacle = is_obstacle & (self._rows >= start) & (self._rows < end)
+        shadow = is_obstacle & (self._rows >= end)
+        return shadow, obstacle
+
+    def _grazing_boundary(self, inclusion: np.ndarray) -> np.ndarray:
+        """Inclusion boundary pixels whose in-plane normal is more than grazing_angle off the beam."""
+        mask = inclusion.astype(np.float32)
+        smooth = cv2.GaussianBlur(mask, (5, 5), 1.0)
+        grad_u = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
+        grad_v = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
+        magnitude = np.hypot(grad_u, grad_v)
+        boundary = (magnitude > 0.2) & inclusion
+        cos_incidence = np.abs(grad_u * self._beam_u + grad_v * self._beam_v) / (magnitude + 1e-12)
+        return boundary & (cos_incidence < np.cos(self.config.grazing_angle))

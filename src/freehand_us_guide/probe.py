@@ -1,0 +1,68 @@
+"""The probe setup: frame names, the tracker mount and the image geometry (config/probe.yaml)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from .config import from_mapping
+from .geometry import ImageGeometry, make_pose, rot_x, rot_y, rot_z
+from .validation import check_range
+
+
+@dataclass(frozen=True)
+class Frames:
+    map: str = "map"
+    camera: str = "camera_link"
+    probe: str = "probe"
+    image: str = "us_image"
+
+
+@dataclass(frozen=True)
+class Mount:
+    """camera_link → probe (thesis eq. 4.1: Rz(−90°); §5.1.3: offset in metres)."""
+
+    translation: tuple = (-0.0398, -0.0175, -0.1065)
+    rpy: tuple = (0.0, 0.0, -np.pi / 2)
+
+    def validate(self) -> None:
+        for axis, value in zip("xyz", self.translation):
+            check_range(f"camera_to_probe/translation/{axis}", value, -1.0, 1.0)
+        for axis, value in zip(("roll", "pitch", "yaw"), self.rpy):
+            check_range(f"camera_to_probe/rpy/{axis}", value, -np.pi, np.pi)
+
+    def matrix(self) -> np.ndarray:
+        roll, pitch, yaw = self.rpy
+        return make_pose(rot_z(yaw) @ rot_y(pitch) @ rot_x(roll), self.translation)
+
+
+def validate_image(image: ImageGeometry) -> None:
+    check_range("image/rows", image.rows, 8, 8192)
+    check_range("image/columns", image.columns, 8, 8192)
+    check_range("image/spacing_u", image.spacing_u, 1e-6, 1e-2)
+    check_range("image/spacing_v", image.spacing_v, 1e-6, 1e-2)
+    if image.kind not in ("linear", "curvilinear"):
+        raise ValueError(f"parameter 'image/kind' = {image.kind!r} must be 'linear' or 'curvilinear'")
+    if image.kind == "curvilinear":
+        check_range("image/radius", image.radius, 1e-3, 0.5)
+        check_range("image/fan_angle", image.fan_angle, 1e-2, np.pi)
+
+
+@dataclass(frozen=True)
+class ProbeSetup:
+    frames: Frames = field(default_factory=Frames)
+    camera_to_probe: Mount = field(default_factory=Mount)
+    image: ImageGeometry = field(default_factory=ImageGeometry)
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any] | None) -> "ProbeSetup":
+        mapping = dict(mapping or {})
+        unknown = sorted(set(mapping) - {"frames", "camera_to_probe", "image"})
+        if unknown:
+            raise ValueError(f"unknown parameter(s) {', '.join('probe/' + k for k in unknown)}")
+        image = from_mapping(ImageGeometry, mapping.get("image"), "probe/image")
+        validate_image(image)
+        return cls(frames=from_mapping(Frames, mapping.get("frames"), "probe/frames"),
+                   camera_to_probe=from_mapping(Mount, mapping.get("camera_to_probe"), "probe/camera_to_probe"),
+                   image=image)

@@ -1,0 +1,29 @@
+"""Turning per-voxel re-aiming poses from the scan-plane estimator into a few REFINE paths."""
+from __future__ import annotations
+
+import numpy as np
+
+from .scan_path import rotation_angle
+
+
+def group_poses(poses: np.ndarray, max_groups: int, position_tolerance: float = 0.01,
+                angle_tolerance: float = np.radians(15.0)) -> tuple[list[np.ndarray], list[int]]:
+    """Greedy grouping: repeatedly take the pose that is close to the most others.
+
+    Returns representative poses and how many blurred voxels each one serves, largest first.
+    """
+    poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+    if len(poses) == 0:
+        return [], []
+    distance = np.linalg.norm(poses[:, None, :3, 3] - poses[None, :, :3, 3], axis=-1)
+    angle = rotation_angle(poses[:, None, :3, :3], poses[None, :, :3, :3])
+    close = (distance <= position_tolerance) & (angle <= angle_tolerance)
+    remaining = np.ones(len(poses), dtype=bool)
+    chosen, counts = [], []
+    while remaining.any() and len(chosen) < max_groups:
+        support = (close & remaining[None, :]).sum(axis=1) * remaining
+        best = int(np.argmax(support))
+        chosen.append(poses[best])
+        counts.append(int(support[best]))
+        remaining &= ~close[best]
+    return chosen, counts

@@ -1,0 +1,1 @@
+"""ROS wiring of the core: parameters → config, message conversions, node classes."""

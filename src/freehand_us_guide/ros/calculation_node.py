@@ -1,0 +1,267 @@
+"""calculation_node: registers tracked B-mode images into the voxel map and guides the operator.
+
+All core work (registration, planning, session) runs in the main loop, one step at a time; ROS
+callbacks only queue inputs, so the core needs no locks and a slow plan never loses an image.
+"""
+from __future__ import annotations
+
+import collections
+import time
+
+import numpy as np
+import rospy
+import tf2_ros
+from geometry_msgs.msg import Point
+from sensor_msgs.msg import Image, PointCloud2
+from std_srvs.srv import Trigger, TriggerResponse
+from tf2_msgs.msg import TFMessage
+from visualization_msgs.msg import MarkerArray
+
+from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
+from freehand_us_guide.srv import EstimateScanPlane, EstimateScanPlaneRequest
+
+from .. import refine
+from ..image_analysis import ImageAnalyzer
+from ..planner import Planner
+from ..registration import Registrar
+from ..session import GuideSession, Phase
+from ..summary import write_summary
+from ..voxel_map import VoxelMap
+from . import markers
+from .conversions import (InvalidInput, image_to_array, pose_to_matrix, points_to_cloud, scan_path_to_msg,
+                          transform_to_matrix)
+from .params import calculation_config, read_config, read_probe_setup
+
+DROP_REASONS = ("bad_encoding", "bad_size", "empty_image", "bad_frame", "out_of_order", "no_tf",
+                "bad_pose", "pose_outside", "no_contact", "queue_full")
+
+
+class CalculationNode:
+    def __init__(self):
+        self.probe = read_probe_setup()
+        self.config = read_config(calculation_config)
+        cfg, geometry, self.frames = self.config, self.probe.image, self.probe.frames
+        self.map = VoxelMap(cfg.roi)
+        self.analyzer = ImageAnalyzer(geometry, cfg.analysis)
+        self.registrar = Registrar(geometry, self.map)
+        self.session = GuideSession(self.map, Planner(geometry, cfg.planner), cfg.session, clock=rospy.get_time)
+        self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
+        self.images: collections.deque = collections.deque()
+        self.confirm_requests = 0
+        self.images_registered = 0
+        self.last_stamp = rospy.Time(0)
+        self.last_pose: np.ndarray | None = None
+        self.coverage_log: list[tuple[float, float]] = []
+        self.ghost_index = 0
+        self.results_written = False
+
+        # Transforms are validated before they reach the buffer, so a bad pose is counted by reason
+        # (tf2 itself would only log and discard it).
+        self.tf = tf2_ros.Buffer(cache_time=rospy.Duration(30.0))
+        rospy.Subscriber("/tf", TFMessage, self._on_tf, callback_args=False, queue_size=200)
+        rospy.Subscriber("/tf_static", TFMessage, self._on_tf, callback_args=True, queue_size=200)
+        self.status_pub = rospy.Publisher("guide/status", GuideStatus, queue_size=5)
+        self.path_pub = rospy.Publisher("guide/scan_path", ScanPathMsg, queue_size=1, latch=True)
+        self.marker_pub = rospy.Publisher("guide/markers", MarkerArray, queue_size=2)
+        self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
+        rospy.Service("guide/confirm_path", Trigger, self._on_confirm)
+        rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
+
+    # --- callbacks: queue only ---------------------------------------------------------------
+    def _on_tf(self, message: TFMessage, static: bool) -> None:
+        for transform in message.transforms:
+            try:
+                transform_to_matrix(transform.transform)
+            except InvalidInput as error:
+                self._drop(error.reason, f"transform {transform.header.frame_id} → {transform.child_frame_id}: {error}")
+                continue
+            if static:
+                self.tf.set_transform_static(transform, "tracker")
+            else:
+                self.tf.set_transform(transform, "tracker")
+
+    def _on_image(self, message: Image) -> None:
+        if len(self.images) >= self.config.node.queue_size:
+            self.images.popleft()
+            self._drop("queue_full", "registration is behind; dropped the oldest image")
+        self.images.append(message)
+
+    def _on_confirm(self, _request) -> TriggerResponse:
+        if self.session.current is None:
+            return TriggerResponse(success=False, message=f"no path to confirm (phase {self.session.phase.value})")
+        self.confirm_requests += 1
+        return TriggerResponse(success=True, message=f"path {self.session.current.id} confirmed")
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self.drops[reason] += 1
+        rospy.logwarn_throttle(2.0, f"dropped input ({reason}): {detail}")
+
+    # --- main loop -----------------------------------------------------------------------------
+    def run(self) -> None:
+        self._suggest(self.session.start())
+        next_status = next_markers = next_pose = 0.0
+        while not rospy.is_shutdown():
+            worked = self._process_image()
+            now = time.monotonic()
+            if now >= next_pose:
+                self._track_pose()
+                next_pose = now + 0.05
+            if self.confirm_requests:
+                self.confirm_requests = 0
+                self._complete("operator")
+            if now >= next_status:
+                self._publish_status()
+                next_status = now + 1.0 / self.config.node.status_rate
+            if now >= next_markers:
+                self._publish_markers()
+                next_markers = now + 1.0 / self.config.node.marker_rate
+            if not worked:
+                time.sleep(0.005)
+
+    def _process_image(self) -> bool:
+        """Register the oldest queued image if its pose is known; False when there was nothing to do."""
+        if not self.images:
+            return False
+        message = self.images[0]
+        stamp = message.header.stamp
+        try:
+            if stamp <= self.last_stamp:
+                raise InvalidInput("out_of_order", f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
+            if message.header.frame_id != self.frames.image:
+                raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
+            image = image_to_array(message, self.probe.image.rows, self.probe.image.columns)
+            pose = self._pose_at(stamp)
+            if pose is None:
+                return False        # wait for tf a little longer
+            if not self.analyzer.has_contact(image):
+                raise InvalidInput("no_contact", "image is dark: the probe is not coupled to the skin")
+        except InvalidInput as error:
+            self.images.popleft()
+            self._drop(error.reason, str(error))
+            return True
+        self.images.popleft()
+        self.last_stamp = stamp
+        self.registrar.register(self.analyzer.analyze(image), pose)
+        self.images_registered += 1
+        self.coverage_log.append((stamp.to_sec(), self.map.coverage()))
+        if self.session.observe_pose(pose):
+            self._complete("tracking")
+        return True
+
+    def _pose_at(self, stamp: rospy.Time) -> np.ndarray | None:
+        """Probe pose in map at the stamp; None while it may still arrive; InvalidInput when not."""
+        try:
+            transform = self.tf.lookup_transform(self.frames.map, self.frames.probe, stamp)
+        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
+            if (rospy.Time.now() - stamp).to_sec() < self.config.node.tf_timeout:
+                return None
+            raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {stamp.to_sec():.3f}: {error}")
+        pose = transform_to_matrix(transform.transform)
+        lo = self.map.origin
+        hi = lo + np.asarray(self.map.shape) * self.map.voxel_size
+        distance = np.linalg.norm(np.maximum(0.0, np.maximum(lo - pose[:3, 3], pose[:3, 3] - hi)))
+        if distance > self.config.node.max_pose_distance:
+            raise InvalidInput("pose_outside", f"probe {distance:.3f} m away from the region of interest")
+        return pose
+
+    def _track_pose(self) -> None:
+        """Follow the latest tracked pose, so progress counts also while no image arrives."""
+        try:
+            transform = self.tf.lookup_transform(self.frames.map, self.frames.probe, rospy.Time(0))
+            self.last_pose = transform_to_matrix(transform.transform)
+        except (tf2_ros.TransformException, InvalidInput):
+            return
+        if self.session.observe_pose(self.last_pose):
+            self._complete("tracking")
+
+    # --- guidance ------------------------------------------------------------------------------
+    def _suggest(self, path) -> None:
+        self.path_pub.publish(scan_path_to_msg(path, self.frames.map, rospy.Time.now()))
+        rospy.loginfo(f"path {path.id} ({path.kind.name}): {path.description}; expected gain "
+                      f"{path.expected_gain:.0f} voxels; coverage {100 * self.map.coverage():.1f} %")
+
+    def _complete(self, by: str) -> None:
+        if self.session.current is None:
+            return
+        rospy.loginfo(f"path {self.session.current.id} completed ({by})")
+        path = self.session.complete_current(by)
+        if path is None and self.session.phase == Phase.BLURRED:
+            path = self._start_blurred_phase()
+        if path is not None:
+            self._suggest(path)
+        elif self.session.phase == Phase.DONE:
+            self._finish()
+
+    def _start_blurred_phase(self):
+        self.surface_pub.publish(points_to_cloud(self.map.inclusion_boundary(), self.frames.map, rospy.Time.now()))
+        blurred = self.map.blurred_centers()
+        if len(blurred) == 0:
+            rospy.loginfo("no blurred voxels: nothing to re-aim at")
+            return self.session.start_refine([], [])
+        chosen = blurred[np.linspace(0, len(blurred) - 1, min(len(blurred), self.config.node.blurred_queries)).astype(int)]
+        service = "guide/estimate_scan_plane"
+        try:
+            rospy.wait_for_service(service, timeout=self.config.node.estimator_timeout)
+            viewpoint = self.last_pose[:3, 3] if self.last_pose is not None else np.array([0.0, 0.0, 0.0])
+            response = rospy.ServiceProxy(service, EstimateScanPlane)(EstimateScanPlaneRequest(
+                voxels=[Point(*c) for c in chosen.tolist()], viewpoint=Point(*map(float, viewpoint))))
+        except (rospy.ROSException, rospy.ServiceException) as error:
+            rospy.logwarn(f"blurred phase skipped: the scan_plane_estimator service '{service}' is not available "
+                          f"({error}); start scan_plane_estimator_node to re-aim at {len(blurred)} blurred voxels")
+            return self.session.start_refine([], [])
+        poses = [pose_to_matrix(p) for p, ok in zip(response.probe_pose, response.valid) if ok]
+        groups, counts = refine.group_poses(np.array(poses).reshape(-1, 4, 4), self.session.config.max_refine_paths)
+        rospy.loginfo(f"blurred phase: {len(poses)} of {len(chosen)} blurred voxels have a scan plane; "
+                      f"{len(groups)} REFINE paths")
+        return self.session.start_refine(groups, [float(c) for c in counts])
+
+    def _finish(self) -> None:
+        counts = self.map.counts()
+        rospy.loginfo(f"session DONE: coverage {100 * self.map.coverage():.1f} %, {counts['blurred']} blurred voxels")
+        if self.config.node.results_dir and not self.results_written:
+            json_path, png_path = write_summary(
+                self.config.node.results_dir, coverage_log=self.coverage_log, records=self.session.records,
+                drops=dict(self.drops), counts=counts, phase=self.session.phase.value,
+                extra={"voxel_size": self.map.voxel_size, "images_registered": self.images_registered})
+            self.results_written = True
+            rospy.loginfo(f"results written: {json_path}, {png_path}")
+
+    # --- output --------------------------------------------------------------------------------
+    def _publish_status(self) -> None:
+        counts = self.map.counts()
+        status = GuideStatus(phase=self.session.phase.value, coverage=self.map.coverage(),
+                             voxels_unknown=counts["unknown"], voxels_background=counts["background"],
+                             voxels_inclusion=counts["inclusion"], voxels_obstacle=counts["obstacle"],
+                             voxels_blurred=counts["blurred"], images_registered=self.images_registered,
+                             paths_suggested=len(self.session.records),
+                             paths_completed=sum(r.completed_at is not None for r in self.session.records),
+                             drop_reasons=list(self.drops), drop_counts=list(self.drops.values()),
+                             last_planning_time=self.session.last_planning_time)
+        status.header.stamp = rospy.Time.now()
+        current = self.session.current
+        if current is not None:
+            status.current_path_id = current.id
+            status.current_path_progress = self.session.progress.fraction
+            status.next_action = current.description
+        else:
+            status.next_action = "done" if self.session.phase == Phase.DONE else "planning"
+        self.status_pub.publish(status)
+
+    def _publish_markers(self) -> None:
+        stamp = rospy.Time.now()
+        items = markers.voxel_markers(self.map, self.frames.map, stamp)
+        items.append(markers.tracked_probe_marker(self.frames.probe, stamp))
+        current = self.session.current
+        if current is not None:
+            self.ghost_index += 1
+            items += markers.path_markers(current, self.frames.map, stamp, self.ghost_index)
+        text = (f"{self.session.phase.value}  coverage {100 * self.map.coverage():.1f} %\n"
+                f"{current.description if current is not None else 'done'}")
+        top = self.map.origin + np.asarray(self.map.shape) * self.map.voxel_size
+        items.append(markers.status_marker(text, (0.0, top[1] + 0.02, top[2] + 0.04), self.frames.map, stamp))
+        self.marker_pub.publish(markers.marker_array(items))
+
+
+def main() -> None:
+    rospy.init_node("calculation_node")
+    CalculationNode().run()

@@ -1,0 +1,116 @@
+"""Conversions between ROS messages and the core's numpy types, in one place."""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Point, Pose, Quaternion, Transform, TransformStamped, Vector3
+from sensor_msgs.msg import Image, PointCloud2, PointField
+from std_msgs.msg import Header
+
+from freehand_us_guide.msg import ScanPath as ScanPathMsg
+
+from ..geometry import make_pose, matrix_from_quaternion, quaternion_from_matrix
+from ..scan_path import PathKind, ScanPath
+
+
+class InvalidInput(ValueError):
+    """An input message the node must reject; ``reason`` is the counter it goes to."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+def pose_to_matrix(pose: Pose) -> np.ndarray:
+    q = pose.orientation
+    return make_pose(matrix_from_quaternion([q.x, q.y, q.z, q.w]), [pose.position.x, pose.position.y, pose.position.z])
+
+
+def matrix_to_pose(matrix: np.ndarray) -> Pose:
+    x, y, z, w = quaternion_from_matrix(matrix[:3, :3])
+    return Pose(position=Point(*map(float, matrix[:3, 3])), orientation=Quaternion(x, y, z, w))
+
+
+def transform_to_matrix(transform: Transform) -> np.ndarray:
+    """4×4 matrix of a tf transform; raises InvalidInput for NaN/Inf or a zero quaternion."""
+    t, q = transform.translation, transform.rotation
+    values = np.array([t.x, t.y, t.z, q.x, q.y, q.z, q.w], dtype=float)
+    if not np.all(np.isfinite(values)):
+        raise InvalidInput("bad_pose", "transform has NaN or Inf")
+    if np.linalg.norm(values[3:]) < 1e-6:
+        raise InvalidInput("bad_pose", "transform has a zero quaternion")
+    return make_pose(matrix_from_quaternion(values[3:]), values[:3])
+
+
+def matrix_to_transform(matrix: np.ndarray, parent: str, child: str, stamp) -> TransformStamped:
+    x, y, z, w = quaternion_from_matrix(matrix[:3, :3])
+    message = TransformStamped()
+    message.header.stamp = stamp
+    message.header.frame_id = parent
+    message.child_frame_id = child
+    message.transform.translation = Vector3(*map(float, matrix[:3, 3]))
+    message.transform.rotation = Quaternion(x, y, z, w)
+    return message
+
+
+def image_to_array(message: Image, rows: int, columns: int) -> np.ndarray:
+    """uint8 (rows, columns) view of a mono8 image; raises InvalidInput when it does not fit."""
+    if message.encoding != "mono8":
+        raise InvalidInput("bad_encoding", f"encoding '{message.encoding}', expected 'mono8'")
+    if message.height == 0 or message.width == 0 or len(message.data) == 0:
+        raise InvalidInput("empty_image", "image has no pixels")
+    if (message.height, message.width) != (rows, columns):
+        raise InvalidInput("bad_size", f"{message.height}×{message.width}, expected {rows}×{columns}")
+    if message.step < message.width or len(message.data) < message.step * message.height:
+        raise InvalidInput("bad_size", f"step {message.step} and {len(message.data)} bytes do not fit")
+    data = np.frombuffer(message.data, dtype=np.uint8).reshape(message.height, message.step)
+    return data[:, :message.width]
+
+
+def array_to_image(array: np.ndarray, frame_id: str, stamp) -> Image:
+    message = Image()
+    message.header = Header(stamp=stamp, frame_id=frame_id)
+    message.height, message.width = array.shape
+    message.encoding = "mono8"
+    message.is_bigendian = 0
+    message.step = array.shape[1]
+    message.data = np.ascontiguousarray(array, dtype=np.uint8).tobytes()
+    return message
+
+
+def points_to_cloud(points: np.ndarray, frame_id: str, stamp) -> PointCloud2:
+    """PointCloud2 with float32 x, y, z fields."""
+    points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
+    message = PointCloud2()
+    message.header = Header(stamp=stamp, frame_id=frame_id)
+    message.height, message.width = 1, len(points)
+    message.fields = [PointField(name, 4 * i, PointField.FLOAT32, 1) for i, name in enumerate("xyz")]
+    message.is_bigendian = False
+    message.point_step = 12
+    message.row_step = 12 * len(points)
+    message.is_dense = True
+    message.data = points.tobytes()
+    return message
+
+
+def cloud_to_points(message: PointCloud2) -> np.ndarray:
+    """(n, 3) float array of the x, y, z fields of a PointCloud2 (float32 fields)."""
+    offsets = {field.name: field.offset for field in message.fields}
+    if not {"x", "y", "z"} <= offsets.keys():
+        raise InvalidInput("bad_cloud", "cloud needs x, y and z fields")
+    dtype = np.dtype({"names": list("xyz"), "formats": [np.float32] * 3,
+                      "offsets": [offsets[c] for c in "xyz"], "itemsize": message.point_step})
+    raw = np.frombuffer(message.data, dtype=dtype, count=message.width * message.height)
+    return np.stack([raw[c] for c in "xyz"], axis=1).astype(float)
+
+
+def scan_path_to_msg(path: ScanPath, frame_id: str, stamp) -> ScanPathMsg:
+    return ScanPathMsg(header=Header(stamp=stamp, frame_id=frame_id), id=path.id, kind=int(path.kind),
+                       poses=[matrix_to_pose(p) for p in path.poses], anchor=matrix_to_pose(path.anchor),
+                       expected_gain=float(path.expected_gain), description=path.description)
+
+
+def msg_to_scan_path(message: ScanPathMsg) -> ScanPath:
+    return ScanPath(id=message.id, kind=PathKind(message.kind),
+                    poses=np.array([pose_to_matrix(p) for p in message.poses]).reshape(-1, 4, 4),
+                    anchor=pose_to_matrix(message.anchor), expected_gain=message.expected_gain,
+                    description=message.description)

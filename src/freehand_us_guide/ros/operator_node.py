@@ -1,0 +1,83 @@
+"""operator_node: a simulated freehand operator and tracker.
+
+It follows each suggested path, publishes map → camera_link as the tracker reports it (noise and
+drift included) and map → sim_probe where the probe really is, for the simulator. When it has
+finished a path and the calculation node has not moved on after ``confirm_delay`` seconds, it
+confirms the path as an operator would press Enter.
+"""
+from __future__ import annotations
+
+import rospy
+import tf2_ros
+from std_srvs.srv import Trigger
+
+from freehand_us_guide.msg import ScanPath as ScanPathMsg
+
+from ..config import from_mapping
+from ..geometry import invert_pose, upright_probe_pose
+from ..simulation.operator import OperatorConfig, SimulatedOperator
+from ..validation import check_range
+from .conversions import matrix_to_transform, msg_to_scan_path
+from .params import read_config, read_probe_setup
+
+
+class OperatorNode:
+    def __init__(self):
+        self.probe = read_probe_setup()
+        params = rospy.get_param("~", {})
+        self.rate = float(params.get("tf_rate", 50.0))
+        self.confirm_delay = float(params.get("confirm_delay", 3.0))
+        self.true_frame = params.get("true_frame", "sim_probe")
+        start = params.get("start_position", [0.0, 0.0, -0.10])
+        seed = int(params.get("seed", 0))
+        try:
+            check_range("~tf_rate", self.rate, 1.0, 1000.0)
+            check_range("~confirm_delay", self.confirm_delay, 0.0, 600.0)
+        except ValueError as error:
+            rospy.logfatal(f"operator_node: {error}")
+            raise SystemExit(2) from error
+        config = read_config(lambda p: from_mapping(OperatorConfig, p.get("operator"), "~operator"))
+        self.operator = SimulatedOperator(config, seed, upright_probe_pose(*map(float, start), 0.0))
+        self.camera_from_probe = invert_pose(self.probe.camera_to_probe.matrix())
+        self.broadcaster = tf2_ros.TransformBroadcaster()
+        self.path_id: int | None = None
+        self.finished_since: float | None = None
+        self.confirmed: set[int] = set()
+        self.confirm = rospy.ServiceProxy("guide/confirm_path", Trigger)
+        rospy.Subscriber("guide/scan_path", ScanPathMsg, self._on_path, queue_size=5)
+
+    def _on_path(self, message: ScanPathMsg) -> None:
+        if message.id == self.path_id or len(message.poses) == 0:
+            return
+        self.path_id, self.finished_since = message.id, None
+        self.operator.follow(msg_to_scan_path(message), rospy.get_time())
+        rospy.loginfo(f"operator: following path {message.id}: {message.description}")
+
+    def _tick(self, _event) -> None:
+        now = rospy.Time.now()
+        t = now.to_sec()
+        frames = self.probe.frames
+        camera = self.operator.tracked_pose(t) @ self.camera_from_probe
+        self.broadcaster.sendTransform([
+            matrix_to_transform(camera, frames.map, frames.camera, now),
+            matrix_to_transform(self.operator.true_pose(t), frames.map, self.true_frame, now),
+        ])
+        if self.path_id is None or self.path_id in self.confirmed or not self.operator.finished(t):
+            return
+        self.finished_since = self.finished_since or t
+        if t - self.finished_since >= self.confirm_delay:
+            self.confirmed.add(self.path_id)
+            try:
+                answer = self.confirm()
+                rospy.loginfo(f"operator: confirmed path {self.path_id}: {answer.message}")
+            except rospy.ServiceException as error:
+                rospy.logwarn(f"operator: could not confirm path {self.path_id}: {error}")
+
+    def run(self) -> None:
+        rospy.Timer(rospy.Duration(1.0 / self.rate), self._tick)
+        rospy.spin()
+
+
+def main() -> None:
+    rospy.init_node("operator_node")
+    OperatorNode().run()

@@ -1,0 +1,64 @@
+"""The one place where ROS parameters become the core's configs; validated at start."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import rospy
+
+from ..config import from_mapping
+from ..image_analysis import AnalysisConfig
+from ..planner import PlannerConfig
+from ..probe import ProbeSetup
+from ..session import SessionConfig
+from ..validation import check_range
+from ..voxel_map import RoiConfig
+
+
+@dataclass(frozen=True)
+class CalculationNodeConfig:
+    tf_timeout: float = 0.3
+    queue_size: int = 2000
+    max_pose_distance: float = 0.1
+    status_rate: float = 2.0
+    marker_rate: float = 2.0
+    blurred_queries: int = 200
+    estimator_timeout: float = 2.0
+    results_dir: str = ""            # where summary.json and the coverage plot go when DONE
+
+    def validate(self) -> None:
+        check_range("node/tf_timeout", self.tf_timeout, 0.0, 10.0)
+        check_range("node/queue_size", self.queue_size, 1, 100000)
+        check_range("node/max_pose_distance", self.max_pose_distance, 0.0, 10.0)
+        check_range("node/status_rate", self.status_rate, 0.1, 50.0)
+        check_range("node/marker_rate", self.marker_rate, 0.1, 5.0)
+        check_range("node/blurred_queries", self.blurred_queries, 1, 100000)
+        check_range("node/estimator_timeout", self.estimator_timeout, 0.0, 60.0)
+
+
+@dataclass(frozen=True)
+class CalculationConfig:
+    roi: RoiConfig = field(default_factory=RoiConfig)
+    analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    session: SessionConfig = field(default_factory=SessionConfig)
+    node: CalculationNodeConfig = field(default_factory=CalculationNodeConfig)
+
+
+def calculation_config(params: Mapping[str, Any]) -> CalculationConfig:
+    """CalculationConfig from the node's private parameters (a plain mapping, testable without ROS)."""
+    return from_mapping(CalculationConfig, params, "~")
+
+
+def read_config(builder, namespace: str = "~"):
+    """Build a config from the parameters under ``namespace``; on a bad value log which and exit."""
+    try:
+        return builder(rospy.get_param(namespace, {}))
+    except ValueError as error:
+        rospy.logfatal(f"{rospy.get_name()}: {error}")
+        raise SystemExit(2) from error
+
+
+def read_probe_setup() -> ProbeSetup:
+    """The shared probe setup, loaded from config/probe.yaml into the ``probe`` namespace."""
+    return read_config(ProbeSetup.from_mapping, "probe")

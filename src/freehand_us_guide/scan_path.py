@@ -1,0 +1,80 @@
+"""Scan paths suggested to the operator, and detection of their completion from the tracked pose."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+
+class PathKind(IntEnum):
+    """Same values as the constants of freehand_us_guide/ScanPath."""
+
+    INITIAL = 0
+    LINEAR = 1
+    FAN = 2
+    REFINE = 3
+
+
+@dataclass
+class ScanPath:
+    """A sequence of probe poses (4×4, probe in map) to be followed in order."""
+
+    id: int
+    kind: PathKind
+    poses: np.ndarray                  # (n, 4, 4)
+    anchor: np.ndarray                 # (4, 4)
+    expected_gain: float = 0.0
+    description: str = ""
+
+    def __post_init__(self):
+        self.poses = np.asarray(self.poses, dtype=float).reshape(-1, 4, 4)
+        self.anchor = np.asarray(self.anchor, dtype=float)
+
+
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle in radians between rotations a and b (each (..., 3, 3))."""
+    relative = np.einsum("...ji,...jk->...ik", a, b)
+    cos = (np.trace(relative, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+@dataclass
+class CompletionConfig:
+    """Tolerances for deciding that the operator has performed a path.
+
+    They must exceed the operator's pose noise plus tracker drift (the thesis disabled its
+    Euclidean check because tracking errors tripped it): a waypoint counts as reached when the
+    probe came within ``position_tolerance`` and ``angle_tolerance`` of it at any time.
+    """
+
+    position_tolerance: float = 0.008   # m
+    angle_tolerance: float = 0.26       # rad (≈ 15°)
+    required_fraction: float = 0.8      # of waypoints reached, the last one included
+
+
+@dataclass
+class PathProgress:
+    """Which waypoints of a path the tracked probe has reached so far."""
+
+    path: ScanPath
+    config: CompletionConfig = field(default_factory=CompletionConfig)
+
+    def __post_init__(self):
+        self.reached = np.zeros(len(self.path.poses), dtype=bool)
+
+    def update(self, probe_pose: np.ndarray) -> None:
+        positions = self.path.poses[:, :3, 3]
+        near = np.linalg.norm(positions - probe_pose[:3, 3], axis=1) <= self.config.position_tolerance
+        if not near.any():
+            return
+        aligned = rotation_angle(self.path.poses[near, :3, :3], probe_pose[:3, :3]) <= self.config.angle_tolerance
+        self.reached[np.flatnonzero(near)[aligned]] = True
+
+    @property
+    def fraction(self) -> float:
+        return float(self.reached.mean()) if len(self.reached) else 1.0
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.reached[-1]) and self.fraction >= self.config.required_fraction

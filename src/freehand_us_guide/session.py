@@ -1,0 +1,153 @@
+"""Session logic of a guided scan (thesis Algorithm 2): initial scan, then plan → wait while the
+operator scans → replan, then re-aim at blurred voxels, then done."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from .geometry import make_pose, rot_x
+from .planner import Planner
+from .scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
+from .validation import check_range
+from .voxel_map import VoxelMap
+
+
+class Phase(str, Enum):
+    INITIAL = "INITIAL"
+    GUIDING = "GUIDING"
+    BLURRED = "BLURRED"
+    DONE = "DONE"
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    coverage_threshold: float = 0.96     # known fraction that ends the guided phase (thesis §3.2)
+    max_paths: int = 40                  # guided sweeps at most, a safety net for endless sessions
+    auto_complete: bool = True           # detect path completion from the tracked pose
+    max_refine_paths: int = 3            # REFINE paths in the blurred phase
+    refine_tilt: float = math.radians(10.0)  # REFINE paths rock the probe this much about the pose
+    completion: CompletionConfig = field(default_factory=CompletionConfig)
+
+    def validate(self) -> None:
+        check_range("coverage_threshold", self.coverage_threshold, 0.0, 1.0)
+        check_range("max_paths", self.max_paths, 1, 10000)
+        check_range("max_refine_paths", self.max_refine_paths, 0, 100)
+        check_range("refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
+        check_range("completion/position_tolerance", self.completion.position_tolerance, 1e-4, 0.1)
+        check_range("completion/angle_tolerance", self.completion.angle_tolerance, 1e-3, math.pi)
+        check_range("completion/required_fraction", self.completion.required_fraction, 0.0, 1.0)
+
+
+@dataclass
+class PathRecord:
+    id: int
+    kind: str
+    poses: int
+    expected_gain: float
+    suggested_at: float
+    completed_at: float | None = None
+    completed_by: str | None = None      # "tracking" or "operator"
+    coverage_at_start: float = 0.0
+    coverage_at_end: float | None = None
+    planning_time: float = 0.0
+
+
+class GuideSession:
+    """Owns the phase, the current path and its progress; the node feeds it poses and images."""
+
+    def __init__(self, voxel_map: VoxelMap, planner: Planner, config: SessionConfig = SessionConfig(),
+                 clock=time.monotonic):
+        config.validate()
+        self.map = voxel_map
+        self.planner = planner
+        self.config = config
+        self.clock = clock
+        self.phase = Phase.INITIAL
+        self.current: ScanPath | None = None
+        self.progress: PathProgress | None = None
+        self.records: list[PathRecord] = []
+        self.refine_queue: list[ScanPath] = []
+        self.last_planning_time = 0.0
+        self._next_id = 0
+
+    def _suggest(self, path: ScanPath, planning_time: float) -> ScanPath:
+        self.current = path
+        self.progress = PathProgress(path, self.config.completion)
+        self.records.append(PathRecord(path.id, path.kind.name, len(path.poses), path.expected_gain,
+                                       self.clock(), coverage_at_start=self.map.coverage(),
+                                       planning_time=planning_time))
+        return path
+
+    def _new_id(self) -> int:
+        self._next_id += 1
+        return self._next_id - 1
+
+    def start(self) -> ScanPath:
+        return self._suggest(self.planner.initial_scan(self.map, self._new_id()), 0.0)
+
+    def observe_pose(self, probe_pose: np.ndarray) -> bool:
+        """Track progress along the current path; True when it is complete by tracking."""
+        if self.progress is None:
+            return False
+        self.progress.update(probe_pose)
+        return self.config.auto_complete and self.progress.complete
+
+    def complete_current(self, by: str) -> ScanPath | None:
+        """Close the current path and suggest the next one (None: the caller must act on the phase).
+
+        In phase BLURRED without queued REFINE paths the caller supplies them with
+        ``start_refine`` (or calls ``finish``).
+        """
+        if self.current is None:
+            return None
+        record = self.records[-1]
+        record.completed_at, record.completed_by = self.clock(), by
+        record.coverage_at_end = self.map.coverage()
+        previous = self.current.anchor[:2, 3]
+        self.current, self.progress = None, None
+        if self.phase in (Phase.INITIAL, Phase.GUIDING):
+            path = self._plan(previous)
+            if path is not None:
+                self.phase = Phase.GUIDING
+                return path
+            self.phase = Phase.BLURRED
+            return None
+        if self.phase == Phase.BLURRED and self.refine_queue:
+            return self._suggest(self.refine_queue.pop(0), 0.0)
+        self.phase = Phase.DONE
+        return None
+
+    def _plan(self, previous: np.ndarray) -> ScanPath | None:
+        guided = sum(1 for r in self.records if r.kind != PathKind.INITIAL.name)
+        if self.map.coverage() >= self.config.coverage_threshold or guided >= self.config.max_paths:
+            return None
+        started = time.perf_counter()
+        path = self.planner.next_path(self.map, self._next_id, previous)
+        self.last_planning_time = time.perf_counter() - started
+        if path is None:
+            return None
+        self._next_id += 1
+        return self._suggest(path, self.last_planning_time)
+
+    def start_refine(self, probe_poses: list[np.ndarray], gains: list[float]) -> ScanPath | None:
+        """Queue REFINE paths (a short rock about each pose) for the blurred phase; suggest the first."""
+        tilt = self.config.refine_tilt
+        for pose, gain in list(zip(probe_poses, gains))[: self.config.max_refine_paths]:
+            poses = [pose @ make_pose(rot_x(a), np.zeros(3)) for a in (-tilt, 0.0, tilt)]
+            self.refine_queue.append(ScanPath(id=self._new_id(), kind=PathKind.REFINE, poses=poses, anchor=pose,
+                                              expected_gain=gain,
+                                              description=f"refine: rock ±{math.degrees(tilt):.0f}° about the "
+                                                          "suggested pose to see blurred voxels along their normal"))
+        if not self.refine_queue:
+            self.phase = Phase.DONE
+            return None
+        return self._suggest(self.refine_queue.pop(0), 0.0)
+
+    def finish(self) -> None:
+        self.current, self.progress = None, None
+        self.phase = Phase.DONE
+

@@ -1,0 +1,361 @@
+#include "freehand_us_guide/scan_plane_estimator.h"
+
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+#include <pcl/common/point_tests.h>
+#include <Eigen/Eigenvalues>
+
+namespace freehand_us_guide
+{
+namespace
+{
+constexpr double kTolerance = 1e-9;  // m, slack of the workspace and image bounds
+
+// Closed or half-open range check that also rejects NaN.
+template <typename T>
+void requireRange(const char* name, T value, T low, bool low_open, T high, const char* unit)
+{
+  const bool above = low_open ? value > low : value >= low;
+  if (above && value <= high)
+    return;
+  std::ostringstream message;
+  message << name << " must be in " << (low_open ? "(" : "[") << low << ", " << high << "]"
+          << unit << ", got " << value;
+  throw std::invalid_argument(message.str());
+}
+
+pcl::PointXYZ toPoint(const Eigen::Vector3d& p)
+{
+  return pcl::PointXYZ(static_cast<float>(p.x()), static_cast<float>(p.y()), static_cast<float>(p.z()));
+}
+
+// Unit normal of the least-squares plane through the neighbours (eq. 4.5–4.7), sign arbitrary.
+// The weights ξ_i of eq. 4.6 fall off with the distance to the query (Gaussian, σ = 0.7 × the
+// median neighbour distance): on curved surfaces the plane of an uneven neighbourhood tilts
+// towards its far side, and down-weighting that side halves the error at 2 mm spacing.
+// ``distances_squared`` ascending, as FLANN returns them.
+Eigen::Vector3d pcaNormal(const Cloud& cloud, const pcl::Indices& indices, const std::vector<float>& distances_squared)
+{
+  const double median_squared = distances_squared[distances_squared.size() / 2];
+  const double two_sigma_squared = 2.0 * 0.49 * median_squared + 1e-12;
+  Eigen::VectorXd weights(indices.size());
+  Eigen::Matrix3Xd points(3, indices.size());
+  for (std::size_t i = 0; i < indices.size(); ++i)
+  {
+    weights[i] = std::exp(-distances_squared[i] / two_sigma_squared);
+    points.col(i) = cloud[indices[i]].getVector3fMap().cast<double>();
+  }
+  const Eigen::Vector3d centroid = points * weights / weights.sum();               // eq. 4.5
+  const Eigen::Matrix3Xd centred = points.colwise() - centroid;
+  const Eigen::Matrix3d covariance = centred * weights.asDiagonal() * centred.transpose() / weights.sum();  // eq. 4.6
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> solver(covariance);        // eq. 4.7
+  return solver.eigenvectors().col(0).normalized();  // smallest eigenvalue first
+}
+
+}  // namespace
+
+void ScanPlaneConfig::validate() const
+{
+  requireRange("k", k, 3, false, 1000, "");
+  requireRange("min_neighbours", min_neighbours, 3, false, k, " (at most k)");
+  requireRange("search_radius", search_radius, 0.0, true, 0.1, " m");
+  requireRange("skin_height", skin_height, -1.0, false, 1.0, " m");
+  requireRange("flat_skin_spacing", flat_skin_spacing, 1e-4, false, 0.01, " m");
+  requireRange("workspace_half_size", workspace_half_size, 0.0, true, 1.0, " m");
+  requireRange("workspace_centre_x", workspace_centre_x, -1.0, false, 1.0, " m");
+  requireRange("workspace_centre_y", workspace_centre_y, -1.0, false, 1.0, " m");
+  requireRange("image_depth", image_depth, 0.0, true, 0.3, " m");
+  requireRange("image_half_width", image_half_width, 0.0, true, 0.1, " m");
+}
+
+double ScanPlaneConfig::reach() const
+{
+  return std::hypot(image_depth, image_half_width);
+}
+
+struct ScanPlaneEstimator::Contact
+{
+  const char* failure = nullptr;  // a reason:: string, or nullptr when a contact was found
+  Eigen::Vector3d point = Eigen::Vector3d::Zero();
+  Eigen::Vector3d normal = Eigen::Vector3d::Zero();
+};
+
+// Skin point of eq. 4.9 among the candidates offered: the one whose direction from the voxel
+// is closest to n_i, among those in the workspace whose image shows the voxel. Remembers how
+// far the candidates got so that a failure names the first requirement none of them met.
+class ScanPlaneEstimator::ContactSearch
+{
+public:
+  ContactSearch(const ScanPlaneConfig& config, const Eigen::Vector3d& voxel,
+                const Eigen::Vector3d& inner_normal)
+    : config_(config), voxel_(voxel), inner_normal_(inner_normal), reach_squared_(std::pow(config.reach(), 2))
+  {
+  }
+
+  bool inWorkspace(const Eigen::Vector3d& p) const
+  {
+    return std::abs(p.x() - config_.workspace_centre_x) <= config_.workspace_half_size + kTolerance &&
+           std::abs(p.y() - config_.workspace_centre_y) <= config_.workspace_half_size + kTolerance;
+  }
+
+  // Whether a probe touching the skin at p with axis n shows the voxel in its image.
+  bool seesVoxel(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
+  {
+    const Eigen::Vector3d offset = voxel_ - p;
+    const double depth = -offset.dot(n);
+    if (depth < -kTolerance || depth > config_.image_depth + kTolerance)
+      return false;
+    const double lateral_squared = offset.squaredNorm() - depth * depth;
+    return lateral_squared <= std::pow(config_.image_half_width + kTolerance, 2);
+  }
+
+  bool admissible(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
+  {
+    return inWorkspace(p) && seesVoxel(p, n);
+  }
+
+  void offer(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double patch_radius)
+  {
+    const Eigen::Vector3d to_skin = p - voxel_;
+    const double distance_squared = to_skin.squaredNorm();
+    if (distance_squared > reach_squared_ || distance_squared < kTolerance * kTolerance)
+      return;
+    any_in_reach_ = true;
+    if (!inWorkspace(p))
+      return;
+    any_in_workspace_ = true;
+    if (!seesVoxel(p, n))
+      return;
+    const double cosine = to_skin.dot(inner_normal_) / std::sqrt(distance_squared);  // eq. 4.9
+    if (!found_ || cosine > best_cosine_)
+    {
+      found_ = true;
+      best_cosine_ = cosine;
+      best_.point = p;
+      best_.normal = n;
+      best_patch_radius_ = patch_radius;
+    }
+  }
+
+  // The best candidate, moved onto the line from the voxel along n_i where that line crosses
+  // the candidate's tangent plane nearby: the exact intersection when there is one.
+  Contact result() const
+  {
+    Contact contact;
+    if (!any_in_reach_)
+      contact.failure = reason::kNoSkinPointWithinReach;
+    else if (!any_in_workspace_)
+      contact.failure = reason::kOutsideWorkspace;
+    else if (!found_)
+      contact.failure = reason::kOutsideImage;
+    if (contact.failure)
+      return contact;
+    contact = best_;
+    const double approach = inner_normal_.dot(best_.normal);
+    if (approach > kTolerance)
+    {
+      const double t = (best_.point - voxel_).dot(best_.normal) / approach;
+      const Eigen::Vector3d crossing = voxel_ + t * inner_normal_;
+      if (t > 0.0 && (crossing - best_.point).norm() <= best_patch_radius_ && admissible(crossing, best_.normal))
+        contact.point = crossing;
+    }
+    return contact;
+  }
+
+private:
+  const ScanPlaneConfig& config_;
+  Eigen::Vector3d voxel_;
+  Eigen::Vector3d inner_normal_;
+  double reach_squared_;
+  bool any_in_reach_ = false;
+  bool any_in_workspace_ = false;
+  bool found_ = false;
+  double best_cosine_ = 0.0;
+  Contact best_;
+  double best_patch_radius_ = 0.0;
+};
+
+ScanPlaneEstimator::ScanPlaneEstimator(const ScanPlaneConfig& config) : config_(config)
+{
+  config_.validate();
+}
+
+void ScanPlaneEstimator::setInnerSurface(const Cloud::ConstPtr& cloud)
+{
+  inner_.reset();
+  if (!cloud || cloud->empty())
+    return;
+  inner_tree_.setInputCloud(cloud);
+  inner_ = cloud;
+}
+
+void ScanPlaneEstimator::setSkinSurface(const Cloud::ConstPtr& cloud)
+{
+  Cloud::Ptr finite(new Cloud);
+  if (cloud)
+    for (const auto& point : *cloud)
+      if (pcl::isFinite(point))
+        finite->push_back(point);
+  if (finite->size() < 3)
+    throw std::invalid_argument("skin cloud needs at least 3 finite points, got " + std::to_string(finite->size()));
+  skin_tree_.setInputCloud(finite);
+
+  const int k = std::min<int>(config_.k, static_cast<int>(finite->size()));
+  skin_points_.clear();
+  skin_normals_.clear();
+  skin_patch_radii_.clear();
+  pcl::Indices indices;
+  std::vector<float> distances_squared;
+  for (const auto& point : *finite)
+  {
+    skin_tree_.nearestKSearch(point, k, indices, distances_squared);
+    Eigen::Vector3d normal = pcaNormal(*finite, indices, distances_squared);
+    if (normal.z() < 0.0)
+      normal = -normal;  // outward is up: the probe approaches from above the body
+    skin_points_.push_back(point.getVector3fMap().cast<double>());
+    skin_normals_.push_back(normal);
+    skin_patch_radii_.push_back(std::sqrt(static_cast<double>(distances_squared.back())));
+  }
+}
+
+void ScanPlaneEstimator::useFlatSkin()
+{
+  skin_points_.clear();
+  skin_normals_.clear();
+  skin_patch_radii_.clear();
+}
+
+std::optional<Eigen::Vector3d> ScanPlaneEstimator::innerNormal(const Eigen::Vector3d& voxel,
+                                                               const Eigen::Vector3d& viewpoint) const
+{
+  if (!inner_ || static_cast<int>(inner_->size()) < config_.min_neighbours)
+    return std::nullopt;
+  pcl::Indices indices;
+  std::vector<float> distances_squared;
+  inner_tree_.nearestKSearch(toPoint(voxel), config_.k, indices, distances_squared);
+  const float radius_squared = static_cast<float>(config_.search_radius * config_.search_radius);
+  std::size_t within = 0;
+  while (within < indices.size() && distances_squared[within] <= radius_squared)
+    ++within;  // FLANN returns neighbours nearest first
+  if (static_cast<int>(within) < config_.min_neighbours)
+    return std::nullopt;
+  indices.resize(within);
+  distances_squared.resize(within);
+  Eigen::Vector3d normal = pcaNormal(*inner_, indices, distances_squared);
+  if (normal.dot(viewpoint - voxel) < 0.0)
+    normal = -normal;  // eq. 4.8
+  return normal;
+}
+
+void ScanPlaneEstimator::offerFlatSkin(const Eigen::Vector3d& voxel, ContactSearch& search) const
+{
+  const double height = config_.skin_height;
+  const double rise = height - voxel.z();
+  const double disc_squared = std::pow(config_.reach(), 2) - rise * rise;
+  if (disc_squared < 0.0)
+    return;
+  // Skin samples on a grid anchored at the workspace centre, inside the reach disc.
+  const double spacing = config_.flat_skin_spacing;
+  const double disc = std::sqrt(disc_squared);
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
+  const long row_first = std::lround(std::ceil((voxel.y() - disc - config_.workspace_centre_y) / spacing));
+  const long row_last = std::lround(std::floor((voxel.y() + disc - config_.workspace_centre_y) / spacing));
+  for (long row = row_first; row <= row_last; ++row)
+  {
+    const double y = config_.workspace_centre_y + row * spacing;
+    const double half_chord = std::sqrt(std::max(0.0, disc_squared - std::pow(y - voxel.y(), 2)));
+    const long column_first = std::lround(std::ceil((voxel.x() - half_chord - config_.workspace_centre_x) / spacing));
+    const long column_last = std::lround(std::floor((voxel.x() + half_chord - config_.workspace_centre_x) / spacing));
+    for (long column = column_first; column <= column_last; ++column)
+      search.offer(Eigen::Vector3d(config_.workspace_centre_x + column * spacing, y, height), up, spacing);
+  }
+}
+
+void ScanPlaneEstimator::offerSkinCloud(const Eigen::Vector3d& voxel, ContactSearch& search) const
+{
+  pcl::Indices indices;
+  std::vector<float> distances_squared;
+  skin_tree_.radiusSearch(toPoint(voxel), config_.reach(), indices, distances_squared, 0);
+  for (const auto index : indices)
+    search.offer(skin_points_[index], skin_normals_[index], skin_patch_radii_[index]);
+}
+
+ScanPlaneEstimator::Contact ScanPlaneEstimator::findContact(const Eigen::Vector3d& voxel,
+                                                            const Eigen::Vector3d& inner_normal) const
+{
+  ContactSearch search(config_, voxel, inner_normal);
+  if (hasSkinCloud())
+  {
+    offerSkinCloud(voxel, search);
+    return search.result();
+  }
+  // Flat skin: where the line from the voxel along n_i meets z = skin_height, if usable.
+  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
+  if (inner_normal.z() > kTolerance)
+  {
+    const double t = (config_.skin_height - voxel.z()) / inner_normal.z();
+    const Eigen::Vector3d crossing = voxel + t * inner_normal;
+    if (t >= 0.0 && search.admissible(crossing, up))
+      return Contact{ nullptr, crossing, up };
+  }
+  offerFlatSkin(voxel, search);  // otherwise eq. 4.9 over samples of the plane
+  return search.result();
+}
+
+ScanPlane ScanPlaneEstimator::estimate(const Eigen::Vector3d& voxel, const Eigen::Vector3d& viewpoint) const
+{
+  ScanPlane plane;
+  const std::optional<Eigen::Vector3d> normal = innerNormal(voxel, viewpoint);
+  if (!normal)
+  {
+    plane.reason = reason::kTooFewNeighbours;
+    return plane;
+  }
+  plane.inner_normal = *normal;
+  const Contact contact = findContact(voxel, *normal);
+  if (contact.failure)
+  {
+    plane.reason = contact.failure;
+    return plane;
+  }
+  plane.valid = true;
+  plane.skin_point = contact.point;
+  plane.skin_normal = contact.normal;
+  plane.probe_pose = probePose(contact.point, contact.normal, voxel, *normal);
+  return plane;
+}
+
+std::vector<ScanPlane> ScanPlaneEstimator::estimate(const std::vector<Eigen::Vector3d>& voxels,
+                                                    const Eigen::Vector3d& viewpoint) const
+{
+  std::vector<ScanPlane> planes;
+  planes.reserve(voxels.size());
+  for (const auto& voxel : voxels)
+    planes.push_back(estimate(voxel, viewpoint));
+  return planes;
+}
+
+Eigen::Isometry3d probePose(const Eigen::Vector3d& skin_point, const Eigen::Vector3d& skin_normal,
+                            const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal)
+{
+  const Eigen::Vector3d z = skin_normal.normalized();
+  const Eigen::Vector3d offset = voxel - skin_point;
+  Eigen::Vector3d y = z.cross(offset);  // image plane = probe x–z plane, through the voxel
+  if (y.norm() <= 1e-6 * offset.norm())
+    y = z.cross(inner_normal);  // voxel straight below: the plane of n_s and n_i
+  if (y.norm() <= 1e-6)
+    y = z.unitOrthogonal();     // n_i along n_s as well: any plane holds both
+  y.normalize();
+  Eigen::Matrix3d rotation;
+  rotation.col(0) = y.cross(z);
+  rotation.col(1) = y;
+  rotation.col(2) = z;
+  Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
+  pose.linear() = rotation;
+  pose.translation() = skin_point;
+  return pose;
+}
+
+}  // namespace freehand_us_guide

@@ -1,0 +1,55 @@
+#!/usr/bin/python3
+"""rostest driver: a simulated session runs to DONE with images at rate and rising coverage."""
+import unittest
+
+import rospy
+import rostest
+from sensor_msgs.msg import Image
+
+from freehand_us_guide.msg import GuideStatus, ScanPath
+
+
+class GuideSessionTest(unittest.TestCase):
+    def setUp(self):
+        self.stamps, self.statuses, self.paths = [], [], {}
+        rospy.Subscriber("/us/image", Image, lambda m: self.stamps.append(rospy.get_time()), queue_size=100)
+        rospy.Subscriber("/guide/status", GuideStatus, self.statuses.append, queue_size=100)
+        rospy.Subscriber("/guide/scan_path", ScanPath, lambda m: self.paths.setdefault(m.id, m), queue_size=10)
+
+    def test_session_reaches_done(self):
+        rate = rospy.get_param("~image_rate")
+        deadline = rospy.get_time() + rospy.get_param("~session_timeout")
+        while not rospy.is_shutdown() and rospy.get_time() < deadline:
+            if self.statuses and self.statuses[-1].phase == "DONE":
+                break
+            rospy.sleep(0.5)
+        self.assertTrue(self.statuses, "no /guide/status received")
+        final = self.statuses[-1]
+        self.assertEqual(final.phase, "DONE", f"phase {final.phase} at the time limit, coverage {final.coverage:.3f}")
+
+        # Images at the configured rate: median interval within 25 % of 1/rate.
+        intervals = sorted(b - a for a, b in zip(self.stamps, self.stamps[1:]))
+        self.assertGreater(len(intervals), 100)
+        median = intervals[len(intervals) // 2]
+        self.assertAlmostEqual(median, 1.0 / rate, delta=0.25 / rate)
+
+        coverages = [s.coverage for s in self.statuses]
+        self.assertLess(coverages[0], 0.05)
+        self.assertGreater(final.coverage, 0.8)
+        self.assertTrue(all(b >= a - 1e-9 for a, b in zip(coverages, coverages[1:])), "coverage decreased")
+
+        self.assertGreaterEqual(len(self.paths), 2, "fewer than 2 paths suggested")
+        self.assertGreaterEqual(final.paths_completed, 2)
+        self.assertEqual(final.paths_completed, final.paths_suggested)
+        kinds = {p.kind for p in self.paths.values()}
+        self.assertIn(ScanPath.INITIAL, kinds)
+        self.assertTrue(kinds & {ScanPath.LINEAR, ScanPath.FAN}, f"no guided sweep among kinds {kinds}")
+        for path in self.paths.values():
+            for pose in path.poses:
+                q = pose.orientation
+                self.assertAlmostEqual(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, places=6)
+
+
+if __name__ == "__main__":
+    rospy.init_node("check_guide_session")
+    rostest.rosrun("freehand_us_guide", "guide_session", GuideSessionTest)

@@ -180,9 +180,9 @@ class Planner:
 
     def visible_voxels(self, voxel_map: VoxelMap, probe_pose: np.ndarray) -> np.ndarray:
         """Flat indices of the voxels an image at this pose would observe (up to obstacles)."""
-        voxel = voxel_map.voxel_size
-        offsets = self._offsets(voxel)
-        depths = np.arange(0.0, self.geometry.depth, 0.5 * voxel)
+        half_voxel = 0.5 * voxel_map.voxel_size     # samples at half a voxel hit every voxel crossed
+        offsets = self._offsets(half_voxel)
+        depths = np.arange(0.0, self.geometry.depth, half_voxel)
         rotation, origin = probe_pose[:3, :3], probe_pose[:3, 3]
         points = (origin + offsets[:, None, None] * rotation[:, 0]
                   - depths[None, :, None] * rotation[:, 2])

@@ -1,9 +1,9 @@
 """Pixel-based registration of classified B-mode frames into the voxel map (thesis §4.1.2).
 
-Latest value wins across frames. Within one frame the image is pooled into blocks of about half
-a voxel, so that every voxel the plane crosses is hit while the work per frame stays small; a
-block takes its highest-priority state (obstacle > inclusion > background) and is blurred only
-when all its pixels are. Pixel positions are built from the top-centre origin and per-column and
+Latest value wins across frames. Within one frame the image is sampled in blocks of about half a
+voxel, so that the voxels the plane crosses are hit while the work per frame stays small; a block
+takes the state of its centre pixel, or obstacle when any of its pixels is one (obstacles are
+thin and must not slip between samples). Pixel positions are built from the top-centre origin and per-column and
 per-row steps in the world (eq. 4.4), not by a matrix product per pixel.
 """
 from __future__ import annotations
@@ -21,26 +21,29 @@ class Registrar:
         self.geometry = geometry
         self.map = voxel_map
         half_voxel = 0.5 * voxel_map.voxel_size
-        self.block_u = max(1, int(half_voxel // geometry.spacing_u))
-        self.block_v = max(1, int(half_voxel // geometry.spacing_v))
-        self.block_rows = geometry.rows // self.block_v
-        self.block_columns = geometry.columns // self.block_u
-        # Block centres in pixel units, relative to the first column / first row.
-        self._u = (np.arange(self.block_columns) + 0.5) * self.block_u - 0.5
-        self._v = (np.arange(self.block_rows) + 0.5) * self.block_v - 0.5
+        block_u = max(1, int(half_voxel // geometry.spacing_u))
+        block_v = max(1, int(half_voxel // geometry.spacing_v))
+        # Blocks start every block_u / block_v pixels; the last one may be narrower. Each block is
+        # represented by its centre pixel, at that pixel's exact position.
+        self._starts_u = np.arange(0, geometry.columns, block_u)
+        self._starts_v = np.arange(0, geometry.rows, block_v)
+        ends_u = np.minimum(self._starts_u + block_u, geometry.columns)
+        ends_v = np.minimum(self._starts_v + block_v, geometry.rows)
+        self._u = (self._starts_u + ends_u - 1) // 2
+        self._v = (self._starts_v + ends_v - 1) // 2
 
     def _pool(self, labels: FrameLabels) -> tuple[np.ndarray, np.ndarray]:
-        rows, cols = self.block_rows * self.block_v, self.block_columns * self.block_u
-        shape = (self.block_rows, self.block_v, self.block_columns, self.block_u)
-        states = labels.states[:rows, :cols].reshape(shape).max(axis=(1, 3))
-        blurred = labels.blurred[:rows, :cols].reshape(shape).all(axis=(1, 3))
-        return states, blurred
+        """State and blurred flag of each block's centre pixel; any obstacle pixel makes it obstacle."""
+        states = labels.states[np.ix_(self._v, self._u)].copy()
+        obstacle = (labels.states == voxel_state.OBSTACLE).view(np.uint8)
+        obstacle = np.maximum.reduceat(np.maximum.reduceat(obstacle, self._starts_v, axis=0), self._starts_u, axis=1)
+        states[obstacle.astype(bool)] = voxel_state.OBSTACLE
+        return states, labels.blurred[np.ix_(self._v, self._u)]
 
     def block_positions(self, probe_pose: np.ndarray) -> np.ndarray:
-        """World positions (block_rows, block_columns, 3) of the block centres (eq. 4.3–4.4)."""
+        """World positions (blocks along v, blocks along u, 3) of the block centres (eq. 4.3–4.4)."""
         first_column, step_u, step_v = self.geometry.pixel_steps_in_world(probe_pose)
         return (first_column + self._v[:, None, None] * step_v) + self._u[None, :, None] * step_u
-
     def register(self, labels: FrameLabels, probe_pose: np.ndarray) -> int:
         """Write one frame into the map; returns the number of voxel writes."""
         states, blurred = self._pool(labels)

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from freehand_us_guide import voxel_state
+from freehand_us_guide.geometry import ImageGeometry
+from freehand_us_guide.image_analysis import AnalysisConfig, ImageAnalyzer
+
+GEOMETRY = ImageGeometry()
+
+
+def speckle(seed=0, mean=20.0):
+    rng = np.random.default_rng(seed)
+    return np.clip(rng.rayleigh(mean / 1.2533, size=(GEOMETRY.rows, GEOMETRY.columns)), 0, 255).astype(np.uint8)
+
+
+def test_bright_run_over_dark_is_obstacle_and_below_is_shadow():
+    image = speckle()
+    image[100:106, 150:250] = 230          # 0.9 mm bright rod surface
+    image[106:, 150:250] = 2               # its shadow
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    assert (labels.states[100:106, 160:240] == voxel_state.OBSTACLE).all()
+    assert labels.shadow[106:, 160:240].all()
+    assert (labels.states[106:, 160:240] == voxel_state.UNKNOWN).all()
+    # Beside the rod the same depths are evidence.
+    assert (labels.states[200:, :100] != voxel_state.UNKNOWN).all()
+    assert not labels.shadow[:, :140].any()
+
+
+def test_bright_layer_over_bright_tissue_is_not_an_obstacle():
+    image = speckle()
+    image[100:106, 150:250] = 230
+    image[106:200, 150:250] = 120          # a reflective inclusion, no shadow
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    assert not (labels.states == voxel_state.OBSTACLE).any()
+    assert (labels.states[110:190, 160:240] == voxel_state.INCLUSION).all()
+
+
+def test_inclusion_by_5x5_max_threshold():
+    image = np.full((GEOMETRY.rows, GEOMETRY.columns), 20, np.uint8)
+    image[200, 200] = 61
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    inclusion = labels.states == voxel_state.INCLUSION
+    assert inclusion.sum() == 25 and inclusion[198:203, 198:203].all()
+    image[200, 200] = 60                   # not above the threshold
+    assert not (ImageAnalyzer(GEOMETRY).analyze(image).states == voxel_state.INCLUSION).any()
+
+
+def test_weak_signal_is_blurred_but_known():
+    image = speckle()
+    image[300:, :] = 2                     # signal lost to attenuation without an obstacle above
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    assert labels.blurred[320:, 20:-20].all()
+    assert (labels.states[320:, 20:-20] == voxel_state.BACKGROUND).all()
+    assert labels.blurred[:280].mean() < 0.01
+
+
+def test_grazing_boundary_is_blurred_normal_boundary_is_not():
+    image = speckle()
+    image[150:300, 100:300] = 120          # a box: top/bottom edges face the beam, sides are grazing
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    sides = labels.blurred[170:280, 90:110]
+    top = labels.blurred[140:160, 130:270]
+    assert sides.any(axis=1).mean() > 0.9
+    assert top.mean() < 0.02
+
+
+def test_contact_check():
+    analyzer = ImageAnalyzer(GEOMETRY)
+    assert not analyzer.has_contact(np.zeros((GEOMETRY.rows, GEOMETRY.columns), np.uint8))
+    assert analyzer.has_contact(speckle())
+
+
+def test_parameters_are_validated_with_names():
+    with pytest.raises(ValueError, match="inclusion_threshold"):
+        ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_threshold=300))

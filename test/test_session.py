@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+
+from freehand_us_guide import voxel_state
+from freehand_us_guide.geometry import ImageGeometry, make_pose, rot_x, rot_z
+from freehand_us_guide.image_analysis import FrameLabels
+from freehand_us_guide.planner import Planner
+from freehand_us_guide.registration import Registrar
+from freehand_us_guide.scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
+from freehand_us_guide.session import GuideSession, Phase, SessionConfig
+from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
+
+GEOMETRY = ImageGeometry()
+
+
+def noisy(pose, rng, position_sigma, angle_sigma, drift):
+    rotation = rot_z(rng.normal(0, angle_sigma)) @ rot_x(rng.normal(0, angle_sigma))
+    return make_pose(pose[:3, :3] @ rotation, pose[:3, 3] + rng.normal(0, position_sigma, 3) + drift)
+
+
+def test_path_completes_under_noise_and_drift_but_not_when_half_done():
+    planner = Planner(GEOMETRY)
+    path = planner.initial_scan(VoxelMap(RoiConfig(voxel_size=0.002)))
+    rng = np.random.default_rng(0)
+    progress = PathProgress(path, CompletionConfig())
+    for i, pose in enumerate(path.poses[: len(path.poses) // 2]):
+        progress.update(noisy(pose, rng, 0.001, np.radians(2), drift=np.array([0.003, 0, 0]) * i / len(path.poses)))
+    assert not progress.complete
+    for i, pose in enumerate(path.poses[len(path.poses) // 2:]):
+        progress.update(noisy(pose, rng, 0.001, np.radians(2), drift=np.array([0.003, 0.0, 0.0])))
+    assert progress.complete and progress.fraction > 0.95
+
+
+def test_skipping_the_end_of_a_path_is_not_complete():
+    poses = [make_pose(np.eye(3), [x, 0, -0.1]) for x in np.linspace(-0.03, 0.03, 31)]
+    path = ScanPath(id=1, kind=PathKind.LINEAR, poses=poses, anchor=poses[15])
+    progress = PathProgress(path)
+    for pose in poses[:-6]:
+        progress.update(pose)
+    assert progress.fraction > 0.8 and not progress.complete
+    # Orientation matters too: the right place at 30° off is not a reached waypoint.
+    progress.update(make_pose(rot_z(np.radians(30)), poses[-1][:3, 3]))
+    assert not progress.complete
+
+
+def test_session_runs_initial_guided_and_ends():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(coverage_threshold=0.99))
+    registrar = Registrar(GEOMETRY, voxel_map)
+    shape = (GEOMETRY.rows, GEOMETRY.columns)
+    clear = FrameLabels(np.full(shape, voxel_state.BACKGROUND, np.uint8), np.zeros(shape, bool), np.zeros(shape, bool))
+    path = session.start()
+    assert path.kind == PathKind.INITIAL and session.phase == Phase.INITIAL
+    kinds = []
+    for _ in range(30):
+        complete = False
+        for pose in path.poses:
+            registrar.register(clear, pose)
+            complete = session.observe_pose(pose) or complete
+        assert complete
+        path = session.complete_current("tracking")
+        if path is None:
+            break
+        kinds.append(path.kind)
+        assert session.phase == Phase.GUIDING
+        assert session.last_planning_time > 0
+    assert session.phase == Phase.BLURRED
+    # It ended for a reason: the threshold, or no sweep left that gains min_gain voxels.
+    assert voxel_map.coverage() >= 0.99 or Planner(GEOMETRY).next_path(voxel_map, 99) is None
+    assert len(kinds) >= 1
+    session.start_refine([], [])
+    assert session.phase == Phase.DONE
+    assert all(r.completed_by == "tracking" for r in session.records)
+    coverages = [r.coverage_at_end for r in session.records]
+    assert coverages == sorted(coverages)
+
+
+def test_refine_paths_are_queued_and_done_after():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    session = GuideSession(voxel_map, Planner(GEOMETRY))
+    session.phase = Phase.BLURRED
+    poses = [make_pose(np.eye(3), [0.0, 0.0, -0.1]), make_pose(np.eye(3), [0.02, 0.0, -0.1])]
+    first = session.start_refine(poses, [5.0, 3.0])
+    assert first.kind == PathKind.REFINE and len(first.poses) == 3
+    second = session.complete_current("operator")
+    assert second.kind == PathKind.REFINE
+    assert session.complete_current("operator") is None and session.phase == Phase.DONE
+
+
+def test_session_config_is_validated():
+    with pytest.raises(ValueError, match="coverage_threshold"):
+        SessionConfig(coverage_threshold=1.5).validate()

@@ -488,6 +488,50 @@ def fill_holes(data: np.ndarray, accumulation: np.ndarray,
     return out, int(np.count_nonzero(done))
 
 
+class VolumeCompounder:
+    """Pastes frames into one grid; frames may come in chunks, so that a long recording need not
+    be held in memory. Chunks must arrive in time order: mean and latest depend on it."""
+
+    def __init__(self, grid: VolumeGrid, config: ReconstructionConfig, rows: int, columns: int,
+                 dtype=np.uint8, mask: np.ndarray | None = None):
+        config.validate()
+        self.grid = grid
+        self.config = config
+        self.keep = pixel_mask(rows, columns, config)
+        if mask is not None:
+            self.keep &= np.asarray(mask, dtype=bool)
+        self.data = np.zeros(grid.shape, dtype=dtype)
+        self.accumulation = np.zeros(grid.shape, dtype=np.uint16)
+        self.frames_used = 0
+        self._reference_to_voxel = np.linalg.inv(grid.affine())
+
+    def add(self, frames: np.ndarray, pixel_to_reference: np.ndarray,
+            valid: np.ndarray | None = None) -> None:
+        """Paste n frames (n × rows × columns) with their n × 4 × 4 pixel → reference matrices."""
+        frames = np.asarray(frames)
+        if frames.ndim != 3 or frames.shape[1:] != self.keep.shape or frames.dtype != self.data.dtype:
+            raise ValueError(f"frames must be n × {self.keep.shape[0]} × {self.keep.shape[1]} "
+                             f"{self.data.dtype}, got {frames.shape} {frames.dtype}")
+        matrices = np.asarray(pixel_to_reference, dtype=float)
+        if matrices.shape != (len(frames), 4, 4):
+            raise ValueError(f"pixel_to_reference must be {len(frames)} × 4 × 4, got {matrices.shape}")
+        valid = np.ones(len(frames), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+        pixel_to_voxel = self._reference_to_voxel[None] @ matrices
+        paste = _paste_linear if self.config.interpolation == "linear" else _paste_nearest
+        paste(np.ascontiguousarray(frames), np.ascontiguousarray(pixel_to_voxel[:, :3, :]), valid,
+              np.ascontiguousarray(self.keep), self.data, self.accumulation,
+              _COMPOUNDING_CODES[self.config.compounding])
+        self.frames_used += int(np.count_nonzero(valid))
+
+    def result(self) -> Reconstruction:
+        """The volume so far, hole-filled when the config asks for it."""
+        data, filled = self.data.copy(), 0
+        if self.config.fill_holes:
+            data, filled = fill_holes(self.data, self.accumulation, self.config.hole_filling)
+        return Reconstruction(volume=Volume(data, self.grid), accumulation=self.accumulation.copy(),
+                              frames_used=self.frames_used, voxels_filled=filled)
+
+
 def reconstruct(frames: np.ndarray, pixel_to_reference: np.ndarray, config: ReconstructionConfig,
                 valid: np.ndarray | None = None, mask: np.ndarray | None = None,
                 grid: VolumeGrid | None = None) -> Reconstruction:
@@ -496,33 +540,20 @@ def reconstruct(frames: np.ndarray, pixel_to_reference: np.ndarray, config: Reco
     ``pixel_to_reference`` is n × 4 × 4 (pixel → metres); frames with ``valid`` False are skipped
     (PLUS skips frames whose transform status is not OK). ``mask`` (rows × columns) further limits
     the pixels, e.g. ImageGeometry.fan_mask(); the config's clip rectangle and fan always apply.
+    ``grid`` defaults to :func:`grid_from_frames` over the valid frames.
     """
-    config.validate()
     frames = np.asarray(frames)
     if frames.ndim != 3 or not np.issubdtype(frames.dtype, np.integer):
         raise ValueError(f"frames must be an n × rows × columns integer array, got {frames.shape} "
                          f"{frames.dtype}")
     matrices = np.asarray(pixel_to_reference, dtype=float)
-    if matrices.shape != (len(frames), 4, 4):
-        raise ValueError(f"pixel_to_reference must be {len(frames)} × 4 × 4, got {matrices.shape}")
     valid = np.ones(len(frames), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     rows, columns = frames.shape[1:]
-    keep = pixel_mask(rows, columns, config)
-    if mask is not None:
-        keep &= np.asarray(mask, dtype=bool)
     if grid is None:
         grid = grid_from_frames(matrices[valid], rows, columns, config)
-    pixel_to_voxel = np.linalg.inv(grid.affine())[None] @ matrices
-    out = np.zeros(grid.shape, dtype=frames.dtype)
-    acc = np.zeros(grid.shape, dtype=np.uint16)
-    paste = _paste_linear if config.interpolation == "linear" else _paste_nearest
-    paste(np.ascontiguousarray(frames), np.ascontiguousarray(pixel_to_voxel[:, :3, :]), valid,
-          np.ascontiguousarray(keep), out, acc, _COMPOUNDING_CODES[config.compounding])
-    filled = 0
-    if config.fill_holes:
-        out, filled = fill_holes(out, acc, config.hole_filling)
-    return Reconstruction(volume=Volume(out, grid), accumulation=acc,
-                          frames_used=int(np.count_nonzero(valid)), voxels_filled=filled)
+    compounder = VolumeCompounder(grid, config, rows, columns, dtype=frames.dtype, mask=mask)
+    compounder.add(frames, matrices, valid)
+    return compounder.result()
 
 
 def labelled_point_cloud(labels: np.ndarray, pixel_to_reference: np.ndarray,

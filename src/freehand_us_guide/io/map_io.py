@@ -1,0 +1,51 @@
+"""Voxel map snapshots (.npz) so that a guided session can be resumed or reconstructed later.
+
+The file holds the map's grids (state, blurred, priority) and its RoiConfig as JSON; nothing is
+pickled, so a snapshot can be read without trusting its author.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+
+from ..voxel_map import RoiConfig, VoxelMap
+
+FORMAT_VERSION = 1
+GRIDS = ("state", "blurred", "priority")
+
+
+def _tuples(value):
+    """JSON lists back to the tuples RoiConfig uses (nested for priority_boxes)."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def save_map(path, voxel_map: VoxelMap) -> None:
+    """Write ``voxel_map`` to ``path`` (compressed .npz; the suffix is added if missing)."""
+    config = json.dumps(dataclasses.asdict(voxel_map.config))
+    np.savez_compressed(pathlib.Path(path), format_version=np.int64(FORMAT_VERSION),
+                        roi_config=np.array(config),
+                        **{name: getattr(voxel_map, name) for name in GRIDS})
+
+
+def load_map(path) -> VoxelMap:
+    """Rebuild the VoxelMap saved by :func:`save_map`."""
+    with np.load(pathlib.Path(path), allow_pickle=False) as archive:
+        version = int(archive["format_version"])
+        if version != FORMAT_VERSION:
+            raise ValueError(f"{path}: voxel map format {version}, this version reads {FORMAT_VERSION}")
+        fields = {key: _tuples(value) for key, value in json.loads(str(archive["roi_config"])).items()}
+        known = {f.name for f in dataclasses.fields(RoiConfig)}
+        unknown = sorted(set(fields) - known)
+        if unknown:
+            raise ValueError(f"{path}: RoiConfig has no field(s) {unknown}")
+        voxel_map = VoxelMap(RoiConfig(**fields))
+        for name in GRIDS:
+            grid = archive[name]
+            expected = getattr(voxel_map, name)
+            if grid.shape != expected.shape:
+                raise ValueError(f"{path}: {name} grid is {grid.shape}, the RoiConfig gives {expected.shape}")
+            setattr(voxel_map, name, grid.astype(expected.dtype, copy=False))
+    return voxel_map

@@ -8,23 +8,23 @@ set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 
 find_package(catkin REQUIRED COMPONENTS
-  roscpp rospy std_msgs std_srvs geometry_msgs sensor_msgs visualization_msgs
-  tf2_ros tf2_eigen pcl_conversions message_generation)
+  geometry_msgs message_generation pcl_conversions roscpp rospy sensor_msgs std_msgs std_srvs
+  tf2_eigen tf2_ros visualization_msgs)
 find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree search features)
 find_package(Eigen3 REQUIRED)
 
 catkin_python_setup()
 
-add_message_files(FILES ScanPath.msg GuideStatus.msg)
+add_message_files(FILES GuideStatus.msg ScanPath.msg)
 add_service_files(FILES EstimateScanPlane.srv)
-generate_messages(DEPENDENCIES std_msgs geometry_msgs)
+generate_messages(DEPENDENCIES geometry_msgs std_msgs)
 
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES scan_plane_estimator
-  CATKIN_DEPENDS message_runtime roscpp rospy std_msgs std_srvs geometry_msgs sensor_msgs
-                 visualization_msgs tf2_ros tf2_eigen pcl_conversions
-  DEPENDS PCL EIGEN3)
+  CATKIN_DEPENDS geometry_msgs message_runtime pcl_conversions roscpp rospy sensor_msgs std_msgs
+                 std_srvs tf2_eigen tf2_ros visualization_msgs
+  DEPENDS EIGEN3 PCL)
 
 include_directories(include ${catkin_INCLUDE_DIRS} ${PCL_INCLUDE_DIRS} ${EIGEN3_INCLUDE_DIRS})
 
@@ -36,7 +36,8 @@ catkin_install_python(PROGRAMS
   scripts/calculation_node scripts/simulation_node scripts/operator_node scripts/probe_frames
   scripts/confirm scripts/demo scripts/bench
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
-install(DIRECTORY config launch rviz meshes DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY config launch meshes rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
 
 if(CATKIN_ENABLE_TESTING)
   find_package(rostest REQUIRED)

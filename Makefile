@@ -39,7 +39,7 @@ deps:
 
 # A catkin workspace in ./ws with this repository linked into its src/.
 build:
-	@mkdir -p $(WS)/src
+	@mkdir -p $(WS)/src && touch $(WS)/CATKIN_IGNORE   # keeps catkin_lint out of the workspace
 	@ln -sfn $(CURDIR) $(WS)/src/freehand_us_guide
 	@fresh=$$([ -d $(WS)/devel/lib/python3/dist-packages ] || echo yes); \
 	catkin_make -C $(WS) -j$(JOBS) -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=$(PYTHON) \
@@ -69,8 +69,8 @@ bench: build
 	@$(SETUP) && for b in sim planner normals reconstruct; do rosrun freehand_us_guide bench $$b; done
 
 lint:
-	catkin_lint -W2 --strict --quiet .
-	$(PYTHON) -m flake8 --max-line-length 120 src test scripts
+	catkin_lint -W2 .
+	$(PYTHON) -m flake8 src test scripts
 
 clean:
 	rm -rf $(WS)

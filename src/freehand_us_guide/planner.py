@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import voxel_state
-from .geometry import ImageGeometry, rot_x, upright_probe_pose
+from .geometry import ImageGeometry, upright_probe_pose
 from .scan_path import PathKind, ScanPath
 from .validation import check_range
 from .voxel_map import VoxelMap

@@ -44,6 +44,7 @@ class Registrar:
         """World positions (blocks along v, blocks along u, 3) of the block centres (eq. 4.3–4.4)."""
         first_column, step_u, step_v = self.geometry.pixel_steps_in_world(probe_pose)
         return (first_column + self._v[:, None, None] * step_v) + self._u[None, :, None] * step_u
+
     def register(self, labels: FrameLabels, probe_pose: np.ndarray) -> int:
         """Write one frame into the map; returns the number of voxel writes."""
         states, blurred = self._pool(labels)

@@ -150,4 +150,3 @@ class GuideSession:
     def finish(self) -> None:
         self.current, self.progress = None, None
         self.phase = Phase.DONE
-

@@ -126,7 +126,8 @@ class CalculationNode:
         stamp = message.header.stamp
         try:
             if stamp <= self.last_stamp:
-                raise InvalidInput("out_of_order", f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
+                raise InvalidInput("out_of_order",
+                                   f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
             if message.header.frame_id != self.frames.image:
                 raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
             image = image_to_array(message, self.probe.image.rows, self.probe.image.columns)
@@ -198,7 +199,8 @@ class CalculationNode:
         if len(blurred) == 0:
             rospy.loginfo("no blurred voxels: nothing to re-aim at")
             return self.session.start_refine([], [])
-        chosen = blurred[np.linspace(0, len(blurred) - 1, min(len(blurred), self.config.node.blurred_queries)).astype(int)]
+        count = min(len(blurred), self.config.node.blurred_queries)
+        chosen = blurred[np.linspace(0, len(blurred) - 1, count).astype(int)]
         service = "guide/estimate_scan_plane"
         try:
             rospy.wait_for_service(service, timeout=self.config.node.estimator_timeout)

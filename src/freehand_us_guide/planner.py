@@ -11,6 +11,7 @@ import numpy as np
 from . import voxel_state
 from .geometry import ImageGeometry, upright_probe_pose
 from .scan_path import PathKind, ScanPath
+from .scoring import blocked_after_obstacle, cell_weights, ray_gain
 from .validation import check_range
 from .voxel_map import VoxelMap
 
@@ -70,10 +71,7 @@ class _Layer:
         obstacle = obstacle[:, :, top - depth_voxels:]
         if factor > 1:
             weights, obstacle = _pool(weights, factor, np.sum) / factor ** 2, _pool(obstacle, factor, np.any)
-        from_top = obstacle[:, :, ::-1]
-        blocked = np.logical_or.accumulate(from_top, axis=2)
-        seen = np.where(blocked, 0.0, weights[:, :, ::-1])
-        self.gain = seen.sum(axis=2) + obstacle_score * blocked[:, :, -1]
+        self.gain = ray_gain(weights[:, :, ::-1], obstacle[:, :, ::-1], obstacle_score)   # marching down
 
     def score(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         """Sum of column gains under the image line of each upright candidate."""
@@ -104,12 +102,8 @@ class Planner:
 
     # --- scoring -----------------------------------------------------------------------------
     def voxel_weights(self, voxel_map: VoxelMap) -> np.ndarray:
-        """Eq. 3.1 per voxel: what observing it is worth (obstacles are handled per column)."""
-        cfg = self.config
-        unknown = voxel_map.state == voxel_state.UNKNOWN
-        weights = np.where(unknown, cfg.unknown_score, 0.0)
-        weights[unknown & voxel_map.priority] = cfg.priority_score
-        return weights
+        return cell_weights(voxel_map.state, voxel_map.priority, self.config.unknown_score,
+                            self.config.priority_score)
 
     def layers(self, voxel_map: VoxelMap) -> list[_Layer]:
         weights = self.voxel_weights(voxel_map)
@@ -188,10 +182,7 @@ class Planner:
                   - depths[None, :, None] * rotation[:, 2])
         flat, inside = voxel_map.index_of(points)
         obstacle = inside & (voxel_map.state.reshape(-1)[flat] == voxel_state.OBSTACLE)
-        blocked = np.logical_or.accumulate(obstacle, axis=1)
-        blocked[:, 1:] = blocked[:, :-1].copy()
-        blocked[:, 0] = False
-        return np.unique(flat[inside & ~blocked])
+        return np.unique(flat[inside & ~blocked_after_obstacle(obstacle)])
 
     def step_gains(self, voxel_map: VoxelMap, poses: np.ndarray, anchor_index: int) -> np.ndarray:
         """New-voxel gain of each pose of a sweep, counting every voxel once, from the anchor outward."""

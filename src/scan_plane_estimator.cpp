@@ -1,8 +1,11 @@
 #include "freehand_us_guide/scan_plane_estimator.h"
 
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <sstream>
 #include <stdexcept>
+#include <unordered_set>
 
 #include <pcl/common/point_tests.h>
 #include <Eigen/Eigenvalues>
@@ -12,6 +15,7 @@ namespace freehand_us_guide
 namespace
 {
 constexpr double kTolerance = 1e-9;  // m, slack of the workspace and image bounds
+constexpr double kCoarseFactor = 5.0;  // coarse skin sampling of eq. 4.9, in skin spacings
 
 // Closed or half-open range check that also rejects NaN.
 template <typename T>
@@ -111,6 +115,9 @@ public:
     return lateral_squared <= std::pow(config_.image_half_width + kTolerance, 2);
   }
 
+  bool found() const { return found_; }
+  const Eigen::Vector3d& bestPoint() const { return best_.point; }
+
   bool admissible(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
   {
     return inWorkspace(p) && seesVoxel(p, n);
@@ -180,6 +187,7 @@ private:
 ScanPlaneEstimator::ScanPlaneEstimator(const ScanPlaneConfig& config) : config_(config)
 {
   config_.validate();
+  useFlatSkin();
 }
 
 void ScanPlaneEstimator::setInnerSurface(const Cloud::ConstPtr& cloud)
@@ -203,9 +211,8 @@ void ScanPlaneEstimator::setSkinSurface(const Cloud::ConstPtr& cloud)
   skin_tree_.setInputCloud(finite);
 
   const int k = std::min<int>(config_.k, static_cast<int>(finite->size()));
-  skin_points_.clear();
-  skin_normals_.clear();
-  skin_patch_radii_.clear();
+  useFlatSkin();
+  std::vector<float> nearest_distances;
   pcl::Indices indices;
   std::vector<float> distances_squared;
   for (const auto& point : *finite)
@@ -217,7 +224,27 @@ void ScanPlaneEstimator::setSkinSurface(const Cloud::ConstPtr& cloud)
     skin_points_.push_back(point.getVector3fMap().cast<double>());
     skin_normals_.push_back(normal);
     skin_patch_radii_.push_back(std::sqrt(static_cast<double>(distances_squared.back())));
+    nearest_distances.push_back(std::sqrt(distances_squared[1]));
   }
+
+  // One skin point per cube of kCoarseFactor typical spacings: the first pass of the search.
+  std::nth_element(nearest_distances.begin(), nearest_distances.begin() + nearest_distances.size() / 2,
+                   nearest_distances.end());
+  coarse_spacing_ = std::max(kCoarseFactor * static_cast<double>(nearest_distances[nearest_distances.size() / 2]), 1e-4);
+  std::unordered_set<std::int64_t> occupied;
+  Cloud::Ptr coarse(new Cloud);
+  for (std::size_t i = 0; i < skin_points_.size(); ++i)
+  {
+    const Eigen::Vector3d cell = (skin_points_[i] / coarse_spacing_).array().floor();
+    const auto key = (static_cast<std::int64_t>(cell.x()) * 1000003 + static_cast<std::int64_t>(cell.y())) * 1000003 +
+                     static_cast<std::int64_t>(cell.z());
+    if (occupied.insert(key).second)
+    {
+      coarse->push_back((*finite)[i]);
+      coarse_to_skin_.push_back(static_cast<int>(i));
+    }
+  }
+  coarse_tree_.setInputCloud(coarse);
 }
 
 void ScanPlaneEstimator::useFlatSkin()
@@ -225,6 +252,8 @@ void ScanPlaneEstimator::useFlatSkin()
   skin_points_.clear();
   skin_normals_.clear();
   skin_patch_radii_.clear();
+  coarse_to_skin_.clear();
+  coarse_spacing_ = kCoarseFactor * config_.flat_skin_spacing;
 }
 
 std::optional<Eigen::Vector3d> ScanPlaneEstimator::innerNormal(const Eigen::Vector3d& voxel,
@@ -249,59 +278,77 @@ std::optional<Eigen::Vector3d> ScanPlaneEstimator::innerNormal(const Eigen::Vect
   return normal;
 }
 
-void ScanPlaneEstimator::offerFlatSkin(const Eigen::Vector3d& voxel, ContactSearch& search) const
+void ScanPlaneEstimator::offerFlatSkin(const Eigen::Vector2d& centre, double radius, double spacing,
+                                       ContactSearch& search) const
 {
-  const double height = config_.skin_height;
-  const double rise = height - voxel.z();
-  const double disc_squared = std::pow(config_.reach(), 2) - rise * rise;
-  if (disc_squared < 0.0)
-    return;
-  // Skin samples on a grid anchored at the workspace centre, inside the reach disc.
-  const double spacing = config_.flat_skin_spacing;
-  const double disc = std::sqrt(disc_squared);
+  // Grid anchored at the workspace centre, so that the coarse samples are also fine samples.
+  const Eigen::Vector2d anchor(config_.workspace_centre_x, config_.workspace_centre_y);
   const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
-  const long row_first = std::lround(std::ceil((voxel.y() - disc - config_.workspace_centre_y) / spacing));
-  const long row_last = std::lround(std::floor((voxel.y() + disc - config_.workspace_centre_y) / spacing));
+  const long row_first = std::lround(std::ceil((centre.y() - radius - anchor.y()) / spacing));
+  const long row_last = std::lround(std::floor((centre.y() + radius - anchor.y()) / spacing));
   for (long row = row_first; row <= row_last; ++row)
   {
-    const double y = config_.workspace_centre_y + row * spacing;
-    const double half_chord = std::sqrt(std::max(0.0, disc_squared - std::pow(y - voxel.y(), 2)));
-    const long column_first = std::lround(std::ceil((voxel.x() - half_chord - config_.workspace_centre_x) / spacing));
-    const long column_last = std::lround(std::floor((voxel.x() + half_chord - config_.workspace_centre_x) / spacing));
+    const double y = anchor.y() + row * spacing;
+    const double half_chord = std::sqrt(std::max(0.0, radius * radius - std::pow(y - centre.y(), 2)));
+    const long column_first = std::lround(std::ceil((centre.x() - half_chord - anchor.x()) / spacing));
+    const long column_last = std::lround(std::floor((centre.x() + half_chord - anchor.x()) / spacing));
     for (long column = column_first; column <= column_last; ++column)
-      search.offer(Eigen::Vector3d(config_.workspace_centre_x + column * spacing, y, height), up, spacing);
+      search.offer(Eigen::Vector3d(anchor.x() + column * spacing, y, config_.skin_height), up, spacing);
   }
 }
 
-void ScanPlaneEstimator::offerSkinCloud(const Eigen::Vector3d& voxel, ContactSearch& search) const
+void ScanPlaneEstimator::offerSkinCloud(const Eigen::Vector3d& centre, double radius, bool coarse,
+                                        ContactSearch& search) const
 {
   pcl::Indices indices;
   std::vector<float> distances_squared;
-  skin_tree_.radiusSearch(toPoint(voxel), config_.reach(), indices, distances_squared, 0);
-  for (const auto index : indices)
+  (coarse ? coarse_tree_ : skin_tree_).radiusSearch(toPoint(centre), radius, indices, distances_squared, 0);
+  for (auto index : indices)
+  {
+    if (coarse)
+      index = coarse_to_skin_[index];
     search.offer(skin_points_[index], skin_normals_[index], skin_patch_radii_[index]);
+  }
+}
+
+void ScanPlaneEstimator::offerWithinReach(const Eigen::Vector3d& voxel, bool coarse, ContactSearch& search) const
+{
+  if (hasSkinCloud())
+    return offerSkinCloud(voxel, config_.reach(), coarse, search);
+  const double rise = config_.skin_height - voxel.z();
+  const double disc_squared = std::pow(config_.reach(), 2) - rise * rise;
+  if (disc_squared >= 0.0)
+    offerFlatSkin(voxel.head<2>(), std::sqrt(disc_squared), coarse ? coarse_spacing_ : config_.flat_skin_spacing,
+                  search);
 }
 
 ScanPlaneEstimator::Contact ScanPlaneEstimator::findContact(const Eigen::Vector3d& voxel,
                                                             const Eigen::Vector3d& inner_normal) const
 {
-  ContactSearch search(config_, voxel, inner_normal);
-  if (hasSkinCloud())
+  if (!hasSkinCloud() && inner_normal.z() > kTolerance)
   {
-    offerSkinCloud(voxel, search);
-    return search.result();
-  }
-  // Flat skin: where the line from the voxel along n_i meets z = skin_height, if usable.
-  const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
-  if (inner_normal.z() > kTolerance)
-  {
+    // Flat skin: where the line from the voxel along n_i meets z = skin_height, if usable.
+    const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
     const double t = (config_.skin_height - voxel.z()) / inner_normal.z();
     const Eigen::Vector3d crossing = voxel + t * inner_normal;
-    if (t >= 0.0 && search.admissible(crossing, up))
+    if (t >= 0.0 && ContactSearch(config_, voxel, inner_normal).admissible(crossing, up))
       return Contact{ nullptr, crossing, up };
   }
-  offerFlatSkin(voxel, search);  // otherwise eq. 4.9 over samples of the plane
-  return search.result();
+  // Eq. 4.9 in two passes: coarse samples within reach, then every sample around the best one.
+  ContactSearch coarse(config_, voxel, inner_normal);
+  offerWithinReach(voxel, true, coarse);
+  if (!coarse.found())
+  {
+    ContactSearch full(config_, voxel, inner_normal);  // exact reason, or a contact the coarse pass missed
+    offerWithinReach(voxel, false, full);
+    return full.result();
+  }
+  ContactSearch fine(config_, voxel, inner_normal);
+  if (hasSkinCloud())
+    offerSkinCloud(coarse.bestPoint(), 2.0 * coarse_spacing_, false, fine);
+  else
+    offerFlatSkin(coarse.bestPoint().head<2>(), 1.5 * coarse_spacing_, config_.flat_skin_spacing, fine);
+  return fine.result();
 }
 
 ScanPlane ScanPlaneEstimator::estimate(const Eigen::Vector3d& voxel, const Eigen::Vector3d& viewpoint) const

@@ -1,0 +1,116 @@
+// Scan-plane estimator for blurred voxels (thesis §4.4): the probe pose whose image plane
+// contains the inner-surface normal at a voxel, so that the beam meets the surface head-on.
+// ROS-free: Eigen and PCL only. Every length is in metres, every position in the frame of
+// the inner-surface cloud (map, z up).
+#pragma once
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Geometry>
+#include <pcl/kdtree/kdtree_flann.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+
+namespace freehand_us_guide
+{
+using Cloud = pcl::PointCloud<pcl::PointXYZ>;
+
+// Why a voxel got no scan plane; the strings are part of the service interface.
+namespace reason
+{
+inline constexpr const char* kTooFewNeighbours = "too few neighbours";
+inline constexpr const char* kNoSkinPointWithinReach = "no skin point within reach";
+inline constexpr const char* kOutsideWorkspace = "outside workspace";
+inline constexpr const char* kOutsideImage = "outside image";
+}  // namespace reason
+
+// Field names are the node's private parameter names.
+struct ScanPlaneConfig
+{
+  int k = 20;                          // nearest neighbours of the PCA normal (eq. 4.5–4.7)
+  int min_neighbours = 6;              // fewer of them within search_radius: no normal
+  double search_radius = 0.01;         // m, neighbours farther from the voxel are ignored
+  double skin_height = -0.10;          // m, flat skin z = skin_height when no skin cloud is set
+  double flat_skin_spacing = 0.001;    // m, sampling of the flat skin for the eq. 4.9 search
+  double workspace_half_size = 0.05;   // m, probe contact points stay in this square
+  double workspace_centre_x = 0.0;     // m
+  double workspace_centre_y = 0.0;     // m
+  double image_depth = 0.0687;         // m, deepest imaged point below the transducer face
+  double image_half_width = 0.0295;    // m, half the lateral extent of the image
+
+  // Throws std::invalid_argument naming the parameter and its allowed range.
+  void validate() const;
+  // Farthest a skin point can be from a voxel that its image still shows.
+  double reach() const;
+};
+
+struct ScanPlane
+{
+  bool valid = false;
+  std::string reason;                  // empty when valid
+  Eigen::Vector3d inner_normal = Eigen::Vector3d::Zero();  // n_i, towards the viewpoint
+  Eigen::Vector3d skin_point = Eigen::Vector3d::Zero();    // P_s, probe contact point
+  Eigen::Vector3d skin_normal = Eigen::Vector3d::Zero();   // n_s, outward
+  // Probe frame in map: origin P_s, z = n_s (up the handle), image plane = probe x–z plane
+  // through the voxel; the beam travels along −z.
+  Eigen::Isometry3d probe_pose = Eigen::Isometry3d::Identity();
+};
+
+class ScanPlaneEstimator
+{
+public:
+  // Starts with an empty inner surface and the flat skin; throws like ScanPlaneConfig::validate.
+  explicit ScanPlaneEstimator(const ScanPlaneConfig& config);
+
+  const ScanPlaneConfig& config() const { return config_; }
+
+  // Boundary points of the inclusions; builds the k-d tree once per cloud.
+  void setInnerSurface(const Cloud::ConstPtr& cloud);
+  // Skin points from the initial scan; their outward (upward) normals are estimated here.
+  // Throws std::invalid_argument when the cloud has fewer than 3 finite points.
+  void setSkinSurface(const Cloud::ConstPtr& cloud);
+  // Back to the flat skin z = skin_height.
+  void useFlatSkin();
+  bool hasSkinCloud() const { return !skin_points_.empty(); }
+
+  // Unit PCA normal of the inner surface at the voxel, flipped towards the viewpoint
+  // (eq. 4.5–4.8); nullopt when fewer than min_neighbours points lie within search_radius.
+  std::optional<Eigen::Vector3d> innerNormal(const Eigen::Vector3d& voxel,
+                                             const Eigen::Vector3d& viewpoint) const;
+
+  ScanPlane estimate(const Eigen::Vector3d& voxel, const Eigen::Vector3d& viewpoint) const;
+  std::vector<ScanPlane> estimate(const std::vector<Eigen::Vector3d>& voxels,
+                                  const Eigen::Vector3d& viewpoint) const;
+
+private:
+  struct Contact;
+  class ContactSearch;
+
+  // P_s and n_s for the voxel and its normal, or the reason there are none.
+  Contact findContact(const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal) const;
+  // Offer the search skin samples: the flat skin's grid points in a horizontal disc, or the
+  // (coarse) skin cloud points in a ball, or those within reach of the voxel.
+  void offerFlatSkin(const Eigen::Vector2d& centre, double radius, double spacing, ContactSearch& search) const;
+  void offerSkinCloud(const Eigen::Vector3d& centre, double radius, bool coarse, ContactSearch& search) const;
+  void offerWithinReach(const Eigen::Vector3d& voxel, bool coarse, ContactSearch& search) const;
+
+  ScanPlaneConfig config_;
+  Cloud::ConstPtr inner_;
+  pcl::KdTreeFLANN<pcl::PointXYZ> inner_tree_;
+  pcl::KdTreeFLANN<pcl::PointXYZ> skin_tree_;
+  std::vector<Eigen::Vector3d> skin_points_;
+  std::vector<Eigen::Vector3d> skin_normals_;
+  std::vector<double> skin_patch_radii_;  // extent of each skin normal's neighbourhood
+  pcl::KdTreeFLANN<pcl::PointXYZ> coarse_tree_;  // subsample of the skin cloud
+  std::vector<int> coarse_to_skin_;
+  double coarse_spacing_ = 0.0;  // m, of the coarse pass (skin cloud or flat grid)
+};
+
+// Probe frame at the contact point: z = skin_normal, image plane through the voxel (falls back
+// to the plane of skin_normal and inner_normal when the voxel lies straight below the contact).
+Eigen::Isometry3d probePose(const Eigen::Vector3d& skin_point, const Eigen::Vector3d& skin_normal,
+                            const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal);
+
+}  // namespace freehand_us_guide

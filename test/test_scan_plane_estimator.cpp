@@ -1,0 +1,433 @@
+// Scan-plane estimator on analytic clouds (plane, sphere, cylinder) with known normals.
+#include <cmath>
+#include <random>
+#include <stdexcept>
+
+#include <gtest/gtest.h>
+
+#include "freehand_us_guide/scan_plane_estimator.h"
+
+using freehand_us_guide::Cloud;
+using freehand_us_guide::ScanPlane;
+using freehand_us_guide::ScanPlaneConfig;
+using freehand_us_guide::ScanPlaneEstimator;
+using Eigen::Vector3d;
+namespace reason = freehand_us_guide::reason;
+
+namespace
+{
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kDegree = kPi / 180.0;
+constexpr double kVoxel = 0.002;   // m, voxel edge and cloud spacing of the calculation node
+constexpr double kSkin = -0.10;    // m, default flat skin height
+const Vector3d kViewpoint(0.0, 0.0, 0.0);  // probe above the skin
+const Vector3d kSphereCentre(0.0, 0.0, -0.13);
+constexpr double kSphereRadius = 0.02;
+constexpr double kCylinderRadius = 0.015;
+
+double angleBetween(const Vector3d& a, const Vector3d& b)
+{
+  return std::atan2(a.cross(b).norm(), a.dot(b));
+}
+
+// Angle between a direction and the image plane (probe x–z plane) of a pose.
+double angleToImagePlane(const Eigen::Isometry3d& pose, const Vector3d& direction)
+{
+  return std::asin(std::min(1.0, std::abs(pose.linear().col(1).dot(direction.normalized()))));
+}
+
+Cloud::Ptr jitter(Cloud::Ptr cloud, double sigma, unsigned seed)
+{
+  std::mt19937 generator(seed);
+  std::normal_distribution<float> noise(0.0f, static_cast<float>(sigma));
+  for (auto& point : *cloud)
+  {
+    point.x += noise(generator);
+    point.y += noise(generator);
+    point.z += noise(generator);
+  }
+  return cloud;
+}
+
+// Square patch of a plane through centre with the given unit normal.
+Cloud::Ptr planeCloud(const Vector3d& centre, const Vector3d& normal, double half_size, double spacing = kVoxel)
+{
+  const Vector3d u = normal.unitOrthogonal();
+  const Vector3d v = normal.cross(u);
+  Cloud::Ptr cloud(new Cloud);
+  const int steps = static_cast<int>(std::round(half_size / spacing));
+  for (int i = -steps; i <= steps; ++i)
+    for (int j = -steps; j <= steps; ++j)
+    {
+      const Vector3d p = centre + i * spacing * u + j * spacing * v;
+      cloud->push_back(pcl::PointXYZ(p.x(), p.y(), p.z()));
+    }
+  return cloud;
+}
+
+// Fibonacci sphere with about kVoxel spacing.
+Cloud::Ptr sphereCloud(const Vector3d& centre, double radius)
+{
+  const int count = static_cast<int>(4.0 * kPi * radius * radius / (kVoxel * kVoxel));
+  const double golden = kPi * (3.0 - std::sqrt(5.0));
+  Cloud::Ptr cloud(new Cloud);
+  for (int i = 0; i < count; ++i)
+  {
+    const double z = 1.0 - 2.0 * (i + 0.5) / count;
+    const double r = std::sqrt(1.0 - z * z);
+    const Vector3d p = centre + radius * Vector3d(r * std::cos(golden * i), r * std::sin(golden * i), z);
+    cloud->push_back(pcl::PointXYZ(p.x(), p.y(), p.z()));
+  }
+  return cloud;
+}
+
+// Cylinder of the given radius along map y, length 2·half_length, about kVoxel spacing.
+Cloud::Ptr cylinderCloud(const Vector3d& centre, double radius, double half_length)
+{
+  const int around = static_cast<int>(std::round(2.0 * kPi * radius / kVoxel));
+  const int along = static_cast<int>(std::round(half_length / kVoxel));
+  Cloud::Ptr cloud(new Cloud);
+  for (int i = 0; i < around; ++i)
+    for (int j = -along; j <= along; ++j)
+    {
+      const double phi = 2.0 * kPi * i / around;
+      const Vector3d p = centre + Vector3d(radius * std::cos(phi), j * kVoxel, radius * std::sin(phi));
+      cloud->push_back(pcl::PointXYZ(p.x(), p.y(), p.z()));
+    }
+  return cloud;
+}
+
+ScanPlaneEstimator estimatorOn(const Cloud::Ptr& cloud, const ScanPlaneConfig& config = ScanPlaneConfig())
+{
+  ScanPlaneEstimator estimator(config);
+  estimator.setInnerSurface(cloud);
+  return estimator;
+}
+
+// Upper-hemisphere directions of the sphere, those the probe can see from the skin.
+std::vector<Vector3d> upperSphereDirections(double max_polar = 60.0 * kDegree)
+{
+  std::vector<Vector3d> directions;
+  for (double polar = 0.0; polar <= max_polar + 1e-9; polar += 15.0 * kDegree)
+    for (double azimuth = 0.0; azimuth < 2.0 * kPi - 1e-9; azimuth += 45.0 * kDegree)
+      directions.emplace_back(std::sin(polar) * std::cos(azimuth), std::sin(polar) * std::sin(azimuth),
+                              std::cos(polar));
+  return directions;
+}
+
+double maxSphereNormalError(const ScanPlaneEstimator& estimator)
+{
+  double worst = 0.0;
+  for (const Vector3d& direction : upperSphereDirections())
+  {
+    const auto normal = estimator.innerNormal(kSphereCentre + kSphereRadius * direction, kViewpoint);
+    EXPECT_TRUE(normal.has_value());
+    if (normal)
+      worst = std::max(worst, angleBetween(*normal, direction));
+  }
+  return worst;
+}
+
+}  // namespace
+
+TEST(Config, DefaultsAreValid)
+{
+  EXPECT_NO_THROW(ScanPlaneConfig().validate());
+  EXPECT_NEAR(ScanPlaneConfig().reach(), std::hypot(0.0687, 0.0295), 1e-12);
+}
+
+TEST(Config, RejectsOutOfRangeNamingTheParameter)
+{
+  auto expectRejected = [](ScanPlaneConfig config, const std::string& name) {
+    try
+    {
+      config.validate();
+      ADD_FAILURE() << name << " accepted";
+    }
+    catch (const std::invalid_argument& error)
+    {
+      EXPECT_EQ(std::string(error.what()).rfind(name + " must be in", 0), 0u) << error.what();
+    }
+  };
+  ScanPlaneConfig config;
+  config.k = 2;
+  expectRejected(config, "k");
+  config = ScanPlaneConfig();
+  config.min_neighbours = config.k + 1;
+  expectRejected(config, "min_neighbours");
+  config = ScanPlaneConfig();
+  config.search_radius = 0.0;
+  expectRejected(config, "search_radius");
+  config = ScanPlaneConfig();
+  config.image_depth = std::nan("");
+  expectRejected(config, "image_depth");
+  config = ScanPlaneConfig();
+  config.workspace_half_size = -0.05;
+  expectRejected(config, "workspace_half_size");
+  config = ScanPlaneConfig();
+  config.image_half_width = 0.5;
+  expectRejected(config, "image_half_width");
+  config = ScanPlaneConfig();
+  config.k = 1;
+  EXPECT_THROW(ScanPlaneEstimator{ config }, std::invalid_argument);
+}
+
+TEST(InnerNormal, TiltedPlaneWithinTwoDegrees)
+{
+  const Vector3d normal = Vector3d(std::sin(25.0 * kDegree), 0.3, std::cos(25.0 * kDegree)).normalized();
+  const Vector3d centre(0.01, -0.005, -0.13);
+  const ScanPlaneEstimator estimator = estimatorOn(planeCloud(centre, normal, 0.02));
+  for (double offset = -0.01; offset <= 0.01; offset += 0.005)
+  {
+    const Vector3d voxel = centre + offset * normal.unitOrthogonal() + 0.0005 * normal;
+    const auto estimated = estimator.innerNormal(voxel, kViewpoint);
+    ASSERT_TRUE(estimated.has_value());
+    EXPECT_LT(angleBetween(*estimated, normal), 2.0 * kDegree);
+  }
+}
+
+TEST(InnerNormal, SphereWithinTwoDegrees)
+{
+  EXPECT_LT(maxSphereNormalError(estimatorOn(sphereCloud(kSphereCentre, kSphereRadius))), 2.0 * kDegree);
+}
+
+TEST(InnerNormal, CylinderWithinTwoDegrees)
+{
+  const Vector3d axis_centre(0.0, 0.0, -0.13);
+  const double radius = kCylinderRadius;
+  const ScanPlaneEstimator estimator = estimatorOn(cylinderCloud(axis_centre, radius, 0.02));
+  for (double phi = 20.0 * kDegree; phi <= 160.0 * kDegree; phi += 20.0 * kDegree)
+  {
+    const Vector3d radial(std::cos(phi), 0.0, std::sin(phi));
+    const auto estimated = estimator.innerNormal(axis_centre + radius * radial + Vector3d(0, 0.003, 0), kViewpoint);
+    ASSERT_TRUE(estimated.has_value());
+    EXPECT_LT(angleBetween(*estimated, radial), 2.0 * kDegree) << "phi " << phi / kDegree;
+  }
+}
+
+TEST(InnerNormal, NoisySurfacesWithinTenDegrees)
+{
+  const double sigma = 0.0002;  // m, Gaussian noise on every coordinate
+  EXPECT_LT(maxSphereNormalError(estimatorOn(jitter(sphereCloud(kSphereCentre, kSphereRadius), sigma, 1))),
+            10.0 * kDegree);
+
+  const Vector3d normal = Vector3d(0.2, -0.1, 1.0).normalized();
+  const Vector3d centre(0.0, 0.0, -0.13);
+  const ScanPlaneEstimator plane = estimatorOn(jitter(planeCloud(centre, normal, 0.02), sigma, 2));
+  const ScanPlaneEstimator cylinder = estimatorOn(jitter(cylinderCloud(centre, kCylinderRadius, 0.02), sigma, 3));
+  for (double offset = -0.01; offset <= 0.01; offset += 0.0025)
+  {
+    const auto on_plane = plane.innerNormal(centre + offset * normal.unitOrthogonal(), kViewpoint);
+    ASSERT_TRUE(on_plane.has_value());
+    EXPECT_LT(angleBetween(*on_plane, normal), 10.0 * kDegree);
+    const double phi = 90.0 * kDegree + 6.0 * offset / 0.01 * 10.0 * kDegree;  // 30°…150°
+    const Vector3d radial(std::cos(phi), 0.0, std::sin(phi));
+    const auto on_cylinder = cylinder.innerNormal(centre + kCylinderRadius * radial + Vector3d(0, offset, 0), kViewpoint);
+    ASSERT_TRUE(on_cylinder.has_value());
+    EXPECT_LT(angleBetween(*on_cylinder, radial), 10.0 * kDegree);
+  }
+}
+
+TEST(InnerNormal, PointsTowardsTheViewpoint)
+{
+  const ScanPlaneEstimator estimator = estimatorOn(planeCloud(Vector3d(0, 0, -0.13), Vector3d::UnitZ(), 0.02));
+  const Vector3d voxel(0.004, 0.002, -0.13);
+  for (const Vector3d& viewpoint : { Vector3d(0.0, 0.0, 0.0), Vector3d(0.03, -0.02, -0.3), Vector3d(0.0, 0.5, -0.1299) })
+  {
+    const auto normal = estimator.innerNormal(voxel, viewpoint);
+    ASSERT_TRUE(normal.has_value());
+    EXPECT_GT(normal->dot(viewpoint - voxel), 0.0);  // eq. 4.8
+    EXPECT_NEAR(std::abs(normal->z()), 1.0, 1e-4);
+  }
+}
+
+TEST(Estimate, SphereOnFlatSkinHitsTheNormalLine)
+{
+  const ScanPlaneEstimator estimator = estimatorOn(sphereCloud(kSphereCentre, kSphereRadius));
+  for (const Vector3d& direction : upperSphereDirections(45.0 * kDegree))  // normal lines inside the image
+  {
+    const Vector3d voxel = kSphereCentre + kSphereRadius * direction;
+    const ScanPlane plane = estimator.estimate(voxel, kViewpoint);
+    ASSERT_TRUE(plane.valid) << plane.reason;
+    EXPECT_TRUE(plane.reason.empty());
+    EXPECT_NEAR(plane.skin_point.z(), kSkin, kVoxel);
+    EXPECT_LT(angleBetween(plane.skin_normal, Vector3d::UnitZ()), 1e-9);
+    // P_s on the line from the voxel along the true normal, within one voxel.
+    const Vector3d to_skin = plane.skin_point - voxel;
+    EXPECT_LT((to_skin - to_skin.dot(direction) * direction).norm(), kVoxel);
+    EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+    EXPECT_LT(angleToImagePlane(plane.probe_pose, direction), 2.0 * kDegree);
+    EXPECT_LT(angleBetween(to_skin, plane.inner_normal), 1e-6);  // the beam runs along −n_i
+  }
+}
+
+TEST(Estimate, ProbePoseIsARightHandedFrameShowingTheVoxel)
+{
+  const ScanPlaneEstimator estimator = estimatorOn(cylinderCloud(Vector3d(0.01, 0.0, -0.14), 0.01, 0.02));
+  const ScanPlaneConfig config;
+  for (double phi = 40.0 * kDegree; phi <= 140.0 * kDegree; phi += 20.0 * kDegree)
+  {
+    const Vector3d voxel = Vector3d(0.01, 0.004, -0.14) + 0.01 * Vector3d(std::cos(phi), 0.0, std::sin(phi));
+    const ScanPlane plane = estimator.estimate(voxel, kViewpoint);
+    ASSERT_TRUE(plane.valid) << plane.reason;
+    const Eigen::Matrix3d rotation = plane.probe_pose.linear();
+    EXPECT_LT((rotation.transpose() * rotation - Eigen::Matrix3d::Identity()).norm(), 1e-9);
+    EXPECT_NEAR(rotation.determinant(), 1.0, 1e-9);
+    EXPECT_LT((rotation.col(2) - plane.skin_normal).norm(), 1e-9);
+    EXPECT_LT((plane.probe_pose.translation() - plane.skin_point).norm(), 1e-12);
+    const Vector3d in_probe = plane.probe_pose.inverse() * voxel;
+    EXPECT_NEAR(in_probe.y(), 0.0, 1e-9);  // voxel in the image plane
+    EXPECT_LE(-in_probe.z(), config.image_depth);
+    EXPECT_GE(-in_probe.z(), 0.0);
+    EXPECT_LE(std::abs(in_probe.x()), config.image_half_width);
+    EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+  }
+}
+
+TEST(Estimate, SidewaysNormalFallsBackToTheClosestAngle)
+{
+  // Vertical wall facing +x: its normal never meets the skin (eq. 4.9 case).
+  const Vector3d wall(0.0, 0.0, -0.13);
+  const ScanPlaneEstimator estimator = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02));
+  const Vector3d voxel = wall + Vector3d(0.0, 0.002, 0.0);
+  const ScanPlane plane = estimator.estimate(voxel, Vector3d(0.05, 0.0, 0.0));
+  ASSERT_TRUE(plane.valid) << plane.reason;
+  EXPECT_NEAR(plane.inner_normal.x(), 1.0, 1e-4);
+  EXPECT_NEAR(plane.skin_point.z(), kSkin, 1e-12);
+  // Best reachable contact: as far along +x as the image half width allows.
+  const double depth = kSkin - voxel.z();
+  const ScanPlaneConfig config;
+  EXPECT_NEAR(plane.skin_point.x() - voxel.x(), config.image_half_width, config.flat_skin_spacing);
+  EXPECT_NEAR(plane.skin_point.y(), voxel.y(), config.flat_skin_spacing);
+  EXPECT_NEAR(angleBetween(plane.skin_point - voxel, plane.inner_normal),
+              std::atan2(depth, config.image_half_width), 2.0 * kDegree);
+  EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+}
+
+TEST(Estimate, SidewaysNormalOnAFlatSkinCloudMatchesTheFlatSkin)
+{
+  // The coarse-then-fine search over a skin cloud finds the same contact as the flat skin, to
+  // within the skin spacing (1 mm here: the image plane then holds n_i within about 1°).
+  const Vector3d wall(0.01, 0.0, -0.13);
+  ScanPlaneEstimator estimator = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02));
+  const Vector3d voxel = wall + Vector3d(0.0, -0.003, 0.004);
+  const Vector3d viewpoint(0.05, 0.0, 0.0);
+  const ScanPlane flat = estimator.estimate(voxel, viewpoint);
+  estimator.setSkinSurface(planeCloud(Vector3d(0.0, 0.0, kSkin), Vector3d::UnitZ(), 0.06, 0.001));
+  const ScanPlane cloud = estimator.estimate(voxel, viewpoint);
+  ASSERT_TRUE(flat.valid) << flat.reason;
+  ASSERT_TRUE(cloud.valid) << cloud.reason;
+  EXPECT_LT((cloud.skin_point - flat.skin_point).norm(), kVoxel);
+  EXPECT_LT(angleBetween(cloud.skin_normal, Vector3d::UnitZ()), 0.1 * kDegree);
+  EXPECT_LT(angleToImagePlane(cloud.probe_pose, cloud.inner_normal), 2.0 * kDegree);
+}
+
+TEST(Estimate, TiltedNormalBeyondTheWorkspaceEdgeStaysInside)
+{
+  // Plane tilted 30° towards +x near the workspace edge: its normal line leaves the workspace.
+  const Vector3d normal(std::sin(30.0 * kDegree), 0.0, std::cos(30.0 * kDegree));
+  const Vector3d voxel(0.045, 0.0, -0.13);
+  const ScanPlaneEstimator estimator = estimatorOn(planeCloud(voxel, normal, 0.015));
+  const ScanPlane plane = estimator.estimate(voxel, kViewpoint);
+  ASSERT_TRUE(plane.valid) << plane.reason;
+  EXPECT_NEAR(plane.skin_point.x(), 0.05, ScanPlaneConfig().flat_skin_spacing);
+  EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+}
+
+TEST(Estimate, SkinCloudSphereOnTheSurfaceAndNormalLine)
+{
+  // Dome-shaped skin: sphere of radius 0.2 m whose top is at the default skin height.
+  const Vector3d dome_centre(0.0, 0.0, kSkin - 0.2);
+  Cloud::Ptr skin(new Cloud);
+  for (double x = -0.08; x <= 0.08 + 1e-9; x += 0.001)
+    for (double y = -0.08; y <= 0.08 + 1e-9; y += 0.001)
+      skin->push_back(pcl::PointXYZ(x, y, dome_centre.z() + std::sqrt(0.04 - x * x - y * y)));
+  ScanPlaneEstimator estimator = estimatorOn(sphereCloud(kSphereCentre, kSphereRadius));
+  estimator.setSkinSurface(skin);
+  ASSERT_TRUE(estimator.hasSkinCloud());
+  for (const Vector3d& direction : upperSphereDirections(45.0 * kDegree))
+  {
+    const Vector3d voxel = kSphereCentre + kSphereRadius * direction;
+    const ScanPlane plane = estimator.estimate(voxel, kViewpoint);
+    ASSERT_TRUE(plane.valid) << plane.reason;
+    EXPECT_NEAR((plane.skin_point - dome_centre).norm(), 0.2, kVoxel);
+    const Vector3d outward = (plane.skin_point - dome_centre).normalized();
+    EXPECT_LT(angleBetween(plane.skin_normal, outward), 2.0 * kDegree);
+    const Vector3d to_skin = plane.skin_point - voxel;
+    EXPECT_LT((to_skin - to_skin.dot(direction) * direction).norm(), kVoxel);
+    EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+  }
+  estimator.useFlatSkin();
+  EXPECT_FALSE(estimator.hasSkinCloud());
+  EXPECT_NEAR(estimator.estimate(kSphereCentre + kSphereRadius * Vector3d::UnitZ(), kViewpoint).skin_point.z(),
+              kSkin, 1e-9);
+}
+
+TEST(Estimate, TiltedSkinCloudNormalPointsUp)
+{
+  const Vector3d skin_normal = Vector3d(-0.2, 0.0, 1.0).normalized();
+  Cloud::Ptr skin = planeCloud(Vector3d(0.0, 0.0, kSkin), skin_normal, 0.06);
+  ScanPlaneEstimator estimator = estimatorOn(planeCloud(Vector3d(0, 0, -0.13), Vector3d::UnitZ(), 0.02));
+  estimator.setSkinSurface(skin);
+  const ScanPlane plane = estimator.estimate(Vector3d(0.0, 0.0, -0.13), kViewpoint);
+  ASSERT_TRUE(plane.valid) << plane.reason;
+  EXPECT_LT(angleBetween(plane.skin_normal, skin_normal), 1.0 * kDegree);
+  EXPECT_NEAR((plane.skin_point - Vector3d(0.0, 0.0, kSkin)).dot(skin_normal), 0.0, 1e-4);
+  EXPECT_NEAR(plane.skin_point.x(), 0.0, 1e-4);  // vertical normal line
+  EXPECT_THROW(estimator.setSkinSurface(Cloud::Ptr(new Cloud)), std::invalid_argument);
+}
+
+TEST(Reasons, TooFewNeighbours)
+{
+  const ScanPlaneEstimator estimator = estimatorOn(sphereCloud(kSphereCentre, kSphereRadius));
+  const ScanPlane far_away = estimator.estimate(kSphereCentre + Vector3d(0.0, 0.0, 0.04), kViewpoint);
+  EXPECT_FALSE(far_away.valid);
+  EXPECT_EQ(far_away.reason, reason::kTooFewNeighbours);
+  const ScanPlane empty = ScanPlaneEstimator(ScanPlaneConfig()).estimate(kSphereCentre, kViewpoint);
+  EXPECT_EQ(empty.reason, reason::kTooFewNeighbours);
+}
+
+TEST(Reasons, NoSkinPointWithinReach)
+{
+  // Horizontal surface 0.2 m below the skin: deeper than any image reaches.
+  const Vector3d deep(0.0, 0.0, kSkin - 0.2);
+  const ScanPlane plane = estimatorOn(planeCloud(deep, Vector3d::UnitZ(), 0.02)).estimate(deep, kViewpoint);
+  EXPECT_FALSE(plane.valid);
+  EXPECT_EQ(plane.reason, reason::kNoSkinPointWithinReach);
+  EXPECT_NEAR(plane.inner_normal.z(), 1.0, 1e-4);  // the normal is still reported
+}
+
+TEST(Reasons, OutsideWorkspace)
+{
+  const Vector3d beside(0.2, 0.0, -0.12);
+  const ScanPlane plane = estimatorOn(planeCloud(beside, Vector3d::UnitZ(), 0.02)).estimate(beside, kViewpoint);
+  EXPECT_FALSE(plane.valid);
+  EXPECT_EQ(plane.reason, reason::kOutsideWorkspace);
+}
+
+TEST(Reasons, OutsideImage)
+{
+  // Deeper than the image but within the reach sphere of the skin.
+  const double depth = 0.5 * (ScanPlaneConfig().image_depth + ScanPlaneConfig().reach());
+  const Vector3d below(0.0, 0.0, kSkin - depth);
+  const ScanPlane too_deep = estimatorOn(planeCloud(below, Vector3d::UnitZ(), 0.02)).estimate(below, kViewpoint);
+  EXPECT_FALSE(too_deep.valid);
+  EXPECT_EQ(too_deep.reason, reason::kOutsideImage);
+  // Above the skin: no probe on the skin images it.
+  const Vector3d above(0.0, 0.0, kSkin + 0.01);
+  const ScanPlane outside = estimatorOn(planeCloud(above, Vector3d::UnitZ(), 0.02)).estimate(above, kViewpoint);
+  EXPECT_FALSE(outside.valid);
+  EXPECT_EQ(outside.reason, reason::kOutsideImage);
+}
+
+TEST(ProbePose, VoxelStraightBelowUsesTheInnerNormal)
+{
+  const Vector3d normal = Vector3d(0.0, 0.3, 1.0).normalized();
+  const Eigen::Isometry3d pose = freehand_us_guide::probePose(Vector3d(0, 0, kSkin), Vector3d::UnitZ(),
+                                                             Vector3d(0, 0, -0.13), normal);
+  EXPECT_LT(angleToImagePlane(pose, normal), 1e-9);
+  const Eigen::Isometry3d any = freehand_us_guide::probePose(Vector3d(0, 0, kSkin), Vector3d::UnitZ(),
+                                                            Vector3d(0, 0, -0.13), Vector3d::UnitZ());
+  EXPECT_NEAR(any.linear().determinant(), 1.0, 1e-9);
+  EXPECT_LT((any.linear().col(2) - Vector3d::UnitZ()).norm(), 1e-12);
+}

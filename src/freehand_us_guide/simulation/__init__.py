@@ -1,0 +1,22 @@
+"""Simulation the whole system is tested on: a phantom of acoustic materials, a fast B-mode
+renderer and a freehand operator with a drifting tracker (ROS-free)."""
+from __future__ import annotations
+
+import pathlib
+
+import yaml
+
+from .bmode import BModeSimulator, RendererConfig, scan_line_layout, visible_voxels
+from .operator import OperatorConfig, SimulatedOperator
+from .phantom import Material, Phantom, load_phantom
+
+__all__ = ["BModeSimulator", "RendererConfig", "scan_line_layout", "visible_voxels",
+           "OperatorConfig", "SimulatedOperator", "Material", "Phantom", "load_phantom",
+           "load_simulation_config"]
+
+
+def load_simulation_config(path: str | pathlib.Path) -> tuple[RendererConfig, OperatorConfig]:
+    """Renderer and operator parameters from config/simulation.yaml (sections ``renderer``, ``operator``)."""
+    with open(path, encoding="utf-8") as stream:
+        values = yaml.safe_load(stream) or {}
+    return RendererConfig.from_dict(values.get("renderer")), OperatorConfig.from_dict(values.get("operator"))

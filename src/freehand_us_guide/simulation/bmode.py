@@ -1,0 +1,362 @@
+"""Fast B-mode image simulation from a phantom and a probe pose, and the ground truth of which
+voxels a pose can see.
+
+Per frame the renderer gathers the phantom's region index along every scan line from a grid
+built once, accumulates two-way attenuation and interface transmission with cumulative sums,
+adds volume backscatter modulated by a speckle field fixed in the map frame and interface
+echoes scaled by the impedance step and the incidence angle (normals from the analytic
+shapes), applies time-gain compensation and log compression, and scan-converts the lines to
+the image (see docs/simulation.md).
+"""
+from __future__ import annotations
+
+import functools
+from dataclasses import asdict, dataclass
+
+import numba
+import numpy as np
+
+from ..geometry import ImageGeometry
+from ..voxel_map import VoxelMap
+from .phantom import Phantom, STATES
+
+_OBSTACLE = STATES["obstacle"]
+
+
+@dataclass(frozen=True)
+class RendererConfig:
+    """Image formation parameters; defaults give the appearance the planner's image analysis
+    expects (background speckle ≈ 25 grey, cube interior ≥ 90, rod surface ≥ 200)."""
+
+    frequency: float = 5.0e6            # Hz, centre frequency for attenuation
+    scan_lines: int = 128               # beams rendered; interpolated to the image columns
+    voxel_size: float = 2.5e-4          # m, cell of the precomputed region grid
+    tgc_attenuation: float = 0.5        # dB/cm/MHz compensated by time-gain control
+    gain: float = 63.0                  # dB added before log compression
+    dynamic_range: float = 60.0         # dB mapped onto grey 0..255
+    resolution_cell: float = 3.0e-4     # m, axial length of scatterers summed into one echo sample
+    specular_exponent: float = 16.0     # specular lobe cos^n of the incidence angle
+    coupling_gap: float = 1.0e-3        # m, an element further above the skin receives nothing
+    speckle_cell: float = 2.0e-4        # m, cell of the scatterer field in the map frame
+    speckle_lateral: float = 4.0e-4     # m, correlation length of the scatterer field along map x, y
+    speckle_axial: float = 2.0e-4       # m, correlation length along map z
+
+    def validate(self) -> None:
+        checks = [("frequency", 1e5 <= self.frequency <= 1e8, "[1e5, 1e8] Hz"),
+                  ("scan_lines", 2 <= self.scan_lines <= 4096, "[2, 4096]"),
+                  ("voxel_size", 5e-5 <= self.voxel_size <= 2e-3, "[5e-5, 2e-3] m"),
+                  ("tgc_attenuation", 0.0 <= self.tgc_attenuation <= 10.0, "[0, 10] dB/cm/MHz"),
+                  ("gain", -50.0 <= self.gain <= 200.0, "[-50, 200] dB"),
+                  ("dynamic_range", 10.0 <= self.dynamic_range <= 120.0, "[10, 120] dB"),
+                  ("resolution_cell", 1e-5 <= self.resolution_cell <= 1e-2, "[1e-5, 1e-2] m"),
+                  ("specular_exponent", 1.0 <= self.specular_exponent <= 1000.0, "[1, 1000]"),
+                  ("coupling_gap", 0.0 <= self.coupling_gap <= 0.01, "[0, 0.01] m"),
+                  ("speckle_cell", 2e-5 <= self.speckle_cell <= 2e-3, "[2e-5, 2e-3] m"),
+                  ("speckle_lateral", 0.0 <= self.speckle_lateral <= 5e-3, "[0, 5e-3] m"),
+                  ("speckle_axial", 0.0 <= self.speckle_axial <= 5e-3, "[0, 5e-3] m")]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"renderer {name}={getattr(self, name)!r} must be in {allowed}")
+
+    @classmethod
+    def from_dict(cls, values: dict | None) -> "RendererConfig":
+        defaults = asdict(cls())
+        unknown = set(values or {}) - set(defaults)
+        if unknown:
+            raise ValueError(f"renderer: unknown keys {sorted(unknown)}, allowed {sorted(defaults)}")
+        # YAML reads 5.0e6 as a string: coerce each value to its field's type.
+        config = cls(**{key: type(defaults[key])(value) for key, value in (values or {}).items()})
+        config.validate()
+        return config
+
+
+@dataclass(frozen=True)
+class ScanLineLayout:
+    """Where the beams start and run in the probe frame, and how image pixels sample them."""
+
+    origins: np.ndarray      # (L, 3) element position on the face
+    directions: np.ndarray   # (L, 3) unit beam directions
+    ranges: np.ndarray       # (S,) distance of each sample from the face along the beam, m
+    lift: np.ndarray         # (L,) element height above the face centre (curved face), m
+    pixel_line: np.ndarray   # (rows, columns) fractional beam index of each pixel
+    pixel_sample: np.ndarray  # (rows, columns) fractional sample index of each pixel
+    pixel_mask: np.ndarray   # (rows, columns) pixels that carry data
+
+
+def scan_line_layout(geometry: ImageGeometry, line_count: int, sample_step: float) -> ScanLineLayout:
+    """Beams of a linear array (parallel, straight down the probe) or of a curvilinear one
+    (radiating from the virtual apex ``radius`` above the face across ``fan_angle``)."""
+    x = geometry.column_offsets()[None, :]
+    depth = geometry.row_depths()[:, None]
+    if geometry.kind == "linear":
+        half = geometry.width / 2.0
+        offsets = np.linspace(-half, half, line_count)
+        origins = np.stack([offsets, np.zeros(line_count), np.zeros(line_count)], axis=1)
+        directions = np.tile([0.0, 0.0, -1.0], (line_count, 1))
+        ranges = np.arange(int(np.floor(geometry.depth / sample_step + 1e-9)) + 1) * sample_step
+        pixel_line = np.broadcast_to((x + half) / max(geometry.width, 1e-12) * (line_count - 1),
+                                     (geometry.rows, geometry.columns))
+        pixel_sample = np.broadcast_to(depth / sample_step, (geometry.rows, geometry.columns))
+        mask = np.ones((geometry.rows, geometry.columns), dtype=bool)
+        lift = np.zeros(line_count)
+    elif geometry.kind == "curvilinear":
+        if geometry.radius <= 0.0 or not 0.0 < geometry.fan_angle < np.pi:
+            raise ValueError("curvilinear geometry: radius must be > 0 m and fan_angle in (0, π) rad")
+        radius, fan = geometry.radius, geometry.fan_angle
+        angles = np.linspace(-fan / 2.0, fan / 2.0, line_count)
+        directions = np.stack([np.sin(angles), np.zeros(line_count), -np.cos(angles)], axis=1)
+        apex = np.array([0.0, 0.0, radius])
+        origins = apex + radius * directions
+        lift = origins[:, 2].copy()
+        angle = np.arctan2(x, depth + radius)
+        range_ = np.hypot(x, depth + radius)
+        mask = geometry.fan_mask()
+        max_range = float(range_[mask].max()) - radius if mask.any() else 0.0
+        ranges = np.arange(int(np.ceil(max_range / sample_step)) + 2) * sample_step
+        pixel_line = (angle + fan / 2.0) / fan * (line_count - 1)
+        pixel_sample = (range_ - radius) / sample_step
+    else:
+        raise ValueError(f"geometry kind {geometry.kind!r} must be linear or curvilinear")
+    return ScanLineLayout(origins, directions, ranges, lift, np.asarray(pixel_line, dtype=float),
+                          np.asarray(pixel_sample, dtype=float), mask)
+
+
+@functools.lru_cache(maxsize=4)
+def _speckle_tiles(seed: int, cell: float, lateral: float, axial: float) -> tuple[np.ndarray, np.ndarray]:
+    """Two periodic complex Gaussian scatterer fields of coprime sizes; their sum repeats only
+    every 896 cells. Low-pass filtered (wrapping) to the speckle correlation lengths."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5EC1]))
+    tiles = []
+    for size in (128, 112):
+        noise = rng.standard_normal((size, size, size, 2)).astype(np.float32)
+        field = noise[..., 0] + 1j * noise[..., 1]
+        k = np.fft.fftfreq(size)
+        sigma = np.array([lateral, lateral, axial]) / cell
+        transfer = [np.exp(-2.0 * (np.pi * k * s) ** 2) for s in sigma]
+        spectrum = np.fft.fftn(field) * transfer[0][:, None, None] * transfer[1][None, :, None] * transfer[2][None, None, :]
+        field = np.fft.ifftn(spectrum)
+        field /= np.sqrt(np.mean(np.abs(field) ** 2) * 2.0)
+        tiles.append(np.ascontiguousarray(field.astype(np.complex64)).ravel())
+    return tiles[0], tiles[1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a, tile_b, inv_cell,
+           transmission, backscatter, pair_transmission, pair_reflection, region_count,
+           volume_echo, pairs, incident, hits):
+    """Walk every beam through the region grid: two-way transmitted intensity, volume echo
+    (backscatter × speckle), region pair at each sample and the samples where an interface
+    reflects. Returns the number of interface samples written to ``hits``."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    lines, samples = volume_echo.shape
+    count = 0
+    for line in range(lines):
+        ex, ey, ez = elements[line, 0], elements[line, 1], elements[line, 2]
+        dx, dy, dz = directions[line, 0], directions[line, 1], directions[line, 2]
+        intensity = 1.0
+        previous = -1
+        for sample in range(samples):
+            r = ranges[sample]
+            px, py, pz = ex + r * dx, ey + r * dy, ez + r * dz
+            fx = min(max((px - origin[0]) * inv_voxel, 0.0), nx - 1.0)
+            fy = min(max((py - origin[1]) * inv_voxel, 0.0), ny - 1.0)
+            fz = min(max((pz - origin[2]) * inv_voxel, 0.0), nz - 1.0)
+            region = np.int64(volume[(np.int64(fx) * ny + np.int64(fy)) * nz + np.int64(fz)])
+            pair = region * (region_count + 1) if previous < 0 else previous * region_count + region
+            pairs[line, sample] = pair
+            incident[line, sample] = intensity
+            if pair_reflection[pair] > 0.0:
+                hits[count] = line * samples + sample
+                count += 1
+            intensity *= pair_transmission[pair]
+            if intensity > 1e-30:
+                cx, cy, cz = (np.int64(np.floor(px * inv_cell)), np.int64(np.floor(py * inv_cell)),
+                              np.int64(np.floor(pz * inv_cell)))
+                field = (tile_a[(((cx & 127) * 128) + (cy & 127)) * 128 + (cz & 127)]
+                         + tile_b[(((cx % 112) * 112) + (cy % 112)) * 112 + (cz % 112)])
+                speckle = field.real * field.real + field.imag * field.imag
+                volume_echo[line, sample] = intensity * backscatter[region] * speckle
+                intensity *= transmission[region]
+            else:
+                intensity = 0.0
+                volume_echo[line, sample] = 0.0
+            previous = region
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
+def _compress(volume_echo, impulses, pairs, pair_decay, tgc, scale, coupled, grey):
+    """Spread interface echoes over their ring-down (decay of the material entered last), add
+    the volume echo, apply TGC and log compression; writes grey levels as (samples, lines)."""
+    lines, samples = volume_echo.shape
+    for line in range(lines):
+        if not coupled[line]:
+            for sample in range(samples):
+                grey[sample, line] = 0.0
+            continue
+        ring = 0.0
+        decay = 0.0
+        for sample in range(samples):
+            if impulses[line, sample] > 0.0:
+                decay = pair_decay[pairs[line, sample]]
+            ring = impulses[line, sample] + decay * ring
+            level = (10.0 * np.log10(volume_echo[line, sample] + ring + 1e-30) + tgc[sample]) * scale
+            grey[sample, line] = min(max(level, 0.0), 255.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan_convert(grey, pixels, taps, weights, image):
+    """Interpolate the beam grid to the image pixels that carry data."""
+    for k in range(pixels.shape[0]):
+        value = 0.0
+        for tap in range(taps.shape[1]):
+            value += grey[taps[k, tap]] * weights[k, tap]
+        image[pixels[k]] = np.uint8(value + 0.5)
+
+
+class BModeSimulator:
+    """Renders uint8 B-mode images of a phantom for probe poses (probe in map, 4×4)."""
+
+    def __init__(self, phantom: Phantom, geometry: ImageGeometry = ImageGeometry(),
+                 config: RendererConfig = RendererConfig()):
+        config.validate()
+        self.phantom = phantom
+        self.geometry = geometry
+        self.config = config
+        self.volume = phantom.region_volume(config.voxel_size)
+        self._volume_flat = self.volume.data.ravel()
+        self._volume_dims = np.array(self.volume.data.shape, dtype=np.int64)
+        self.layout = scan_line_layout(geometry, config.scan_lines, geometry.spacing_v)
+        self._step = geometry.spacing_v
+        self._build_tables()
+        self._build_scan_conversion()
+        self._speckle = _speckle_tiles(phantom.speckle_seed, config.speckle_cell,
+                                       config.speckle_lateral, config.speckle_axial)
+
+    def _build_tables(self) -> None:
+        """Per-region and per-region-pair lookup tables so a frame only gathers."""
+        phantom, config = self.phantom, self.config
+        materials = [phantom.materials[m] for m in phantom.region_materials]
+        n = len(materials)
+        frequency_mhz = config.frequency * 1e-6
+        step_cm = self._step * 100.0
+        # Two-way intensity transmission through one sample of each region.
+        self._transmission = np.array([10.0 ** (-2.0 * m.attenuation * frequency_mhz * step_cm / 10.0)
+                                       for m in materials])
+        self._backscatter = np.array([m.backscatter * config.resolution_cell for m in materials])
+        impedance = np.array([m.impedance for m in materials])
+        label = phantom.region_materials
+        za, zb = impedance[:, None], impedance[None, :]
+        reflection = ((za - zb) / (za + zb)) ** 2
+        reflection[label[:, None] == label[None, :]] = 0.0
+        self._pair_reflection = reflection.ravel()
+        self._pair_transmission = ((1.0 - reflection) ** 2).ravel()
+        self._pair_specular = np.tile([m.specular for m in materials], n)
+        self._pair_diffuse = np.tile([m.diffuse for m in materials], n)
+        self._pair_decay = np.tile([10.0 ** (-self._step / m.echo_length) for m in materials], n)
+        # The surface between two regions belongs to the later (overriding) shape.
+        self._pair_owner = np.maximum(np.arange(n)[:, None], np.arange(n)[None, :]).ravel() - 1
+        self._region_count = n
+        ranges_cm = self.layout.ranges * 100.0
+        self._tgc = 2.0 * config.tgc_attenuation * frequency_mhz * ranges_cm + config.gain
+
+    def _build_scan_conversion(self) -> None:
+        """Bilinear weights from the (sample, line) grid to every image pixel that carries data."""
+        layout = self.layout
+        lines, samples = len(layout.origins), len(layout.ranges)
+        mask = layout.pixel_mask & (layout.pixel_sample <= samples - 1)
+        line = np.clip(layout.pixel_line[mask], 0.0, lines - 1.0)
+        sample = np.clip(layout.pixel_sample[mask], 0.0, samples - 1.0)
+        l0 = np.minimum(np.floor(line).astype(np.int64), lines - 2)
+        s0 = np.minimum(np.floor(sample).astype(np.int64), samples - 2)
+        wl = line - l0
+        ws = sample - s0
+        self._pixels = np.flatnonzero(mask)
+        base = s0 * lines + l0
+        taps = [base, base + 1, base + lines, base + lines + 1]
+        weights = [(1 - ws) * (1 - wl), (1 - ws) * wl, ws * (1 - wl), ws * wl]
+        if np.allclose(ws, 0.0):  # linear probe: rows are samples, only lateral taps matter
+            taps, weights = taps[:2], [1 - wl, wl]
+        self._taps = np.ascontiguousarray(np.stack(taps, axis=1))
+        self._weights = np.ascontiguousarray(np.stack(weights, axis=1))
+
+    def render(self, probe_pose: np.ndarray) -> np.ndarray:
+        """uint8 image (rows, columns) seen from ``probe_pose`` (probe in map)."""
+        geometry, config, layout = self.geometry, self.config, self.layout
+        image = np.zeros(geometry.rows * geometry.columns, dtype=np.uint8)
+        rotation, translation = probe_pose[:3, :3], probe_pose[:3, 3]
+        elements = layout.origins @ rotation.T + translation
+        coupled = elements[:, 2] - layout.lift - self.phantom.surface_z <= config.coupling_gap
+        if coupled.any():
+            directions = layout.directions @ rotation.T
+            shape = (len(elements), len(layout.ranges))
+            volume_echo = np.empty(shape)
+            pairs = np.empty(shape, dtype=np.int32)
+            incident = np.empty(shape)
+            hits = np.empty(shape[0] * shape[1], dtype=np.int64)
+            count = _march(elements, directions, layout.ranges, self._volume_flat, self.volume.origin,
+                           1.0 / self.volume.voxel_size, self._volume_dims, self._speckle[0], self._speckle[1],
+                           1.0 / config.speckle_cell, self._transmission, self._backscatter,
+                           self._pair_transmission, self._pair_reflection, self._region_count,
+                           volume_echo, pairs, incident, hits)
+            impulses = self._interface_echoes(elements, directions, pairs, incident, hits[:count])
+            grey = np.empty((shape[1], shape[0]), dtype=np.float32)
+            _compress(volume_echo, impulses, pairs, self._pair_decay, self._tgc, 255.0 / config.dynamic_range, coupled, grey)
+            _scan_convert(grey.ravel(), self._pixels, self._taps, self._weights, image)
+        return image.reshape(geometry.rows, geometry.columns)
+
+    def _interface_echoes(self, elements, directions, pairs, incident, hits) -> np.ndarray:
+        """Echo impulses where the region changes: incident intensity × impedance reflection ×
+        (specular lobe cos^n θ + diffuse cos θ), θ the incidence angle on the owning shape."""
+        impulses = np.zeros(pairs.shape)
+        if hits.size == 0:
+            return impulses
+        samples = pairs.shape[1]
+        line, sample = np.divmod(hits, samples)
+        beam = directions[line]
+        # The surface lies between the sample and the one before it.
+        surface_points = elements[line] + (self.layout.ranges[sample] - 0.5 * self._step)[:, None] * beam
+        pair = pairs.ravel()[hits]
+        owner = self._pair_owner[pair]
+        cosine = np.empty(hits.size)
+        for shape_index in np.unique(owner):
+            chosen = owner == shape_index
+            normals = self.phantom.shapes[shape_index].normal(surface_points[chosen])
+            cosine[chosen] = np.abs(np.einsum("ij,ij->i", normals, beam[chosen]))
+        lobe = (self._pair_specular[pair] * cosine ** self.config.specular_exponent
+                + self._pair_diffuse[pair] * cosine)
+        impulses.ravel()[hits] = incident.ravel()[hits] * self._pair_reflection[pair] * lobe
+        return impulses
+
+
+def visible_voxels(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
+                   geometry: ImageGeometry = ImageGeometry(), coupling_gap: float = 1.0e-3) -> np.ndarray:
+    """Voxels of the map the image from ``probe_pose`` observes: inside the image footprint and
+    reached by a beam before it enters obstacle material (the first obstacle sample counts,
+    its bright top is seen). Nothing is seen without coupling (face > ``coupling_gap`` above
+    the skin). Bool array of ``voxel_map.shape``."""
+    step = voxel_map.voxel_size / 2.0
+    if geometry.kind == "linear":
+        count = int(np.ceil(geometry.width / step)) + 1
+    else:
+        arc = (geometry.radius + geometry.depth + geometry.width) * geometry.fan_angle
+        count = int(np.ceil(arc / step)) + 1
+    layout = scan_line_layout(geometry, max(count, 2), step)
+    rotation, translation = probe_pose[:3, :3], probe_pose[:3, 3]
+    seen = np.zeros(voxel_map.shape, dtype=bool)
+    elements = layout.origins @ rotation.T + translation
+    coupled = elements[:, 2] - layout.lift - phantom.surface_z <= coupling_gap
+    if not coupled.any():
+        return seen
+    local = layout.origins[:, None, :] + layout.ranges[None, :, None] * layout.directions[:, None, :]
+    pixel = geometry.probe_to_pixel(local)
+    in_image = ((pixel[..., 0] >= -0.5) & (pixel[..., 0] <= geometry.columns - 0.5)
+                & (pixel[..., 1] >= 0.0) & (pixel[..., 1] <= geometry.rows - 1.0))
+    points = local @ rotation.T + translation
+    blocked = phantom.state_of_labels(phantom.material_at(points)) == _OBSTACLE
+    reached = np.ones_like(blocked)
+    reached[:, 1:] = np.cumsum(blocked, axis=1)[:, :-1] == 0
+    use = reached & in_image & coupled[:, None]
+    flat, inside = voxel_map.index_of(points[use])
+    seen.ravel()[flat[inside]] = True
+    return seen

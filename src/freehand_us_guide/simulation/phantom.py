@@ -1,0 +1,370 @@
+"""Phantoms made of simple shapes with acoustic materials: what is where, for the B-mode
+renderer and for ground truth (material at a point, true voxel states).
+
+A phantom is a default ``medium`` below a flat skin surface ``surface_z``, a list of shapes
+(later shapes override earlier ones) and the material ``above`` the surface (air). Outside its
+``bounds`` the phantom repeats its boundary: the medium continues sideways and whatever fills
+the bottom layer continues downwards.
+"""
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass, fields
+
+import numpy as np
+import yaml
+
+from .. import voxel_state
+from ..geometry import rot_x, rot_y, rot_z
+from ..voxel_map import VoxelMap
+
+STATES = {"background": voxel_state.BACKGROUND, "inclusion": voxel_state.INCLUSION,
+          "obstacle": voxel_state.OBSTACLE}
+
+# Points evaluated at once when a shape is voxelised or queried (bounds temporary memory).
+_CHUNK_POINTS = 1 << 20
+
+
+@dataclass(frozen=True)
+class Material:
+    """Acoustic properties, named like the spatial models of PLUS's simulated US device."""
+
+    name: str
+    speed_of_sound: float = 1540.0  # m/s
+    density: float = 1000.0         # kg/m³
+    attenuation: float = 0.5        # dB/cm/MHz, intensity, absorption + scattering
+    backscatter: float = 0.01       # 1/m: fraction of the local intensity scattered back per metre
+    specular: float = 0.5           # fraction of the interface-reflected intensity in the specular lobe
+    diffuse: float = 0.2            # fraction of the interface-reflected intensity returned diffusely
+    echo_length: float = 3.0e-4     # m over which the echo of a surface entering it falls by 10 dB
+    state: str = "background"       # ground-truth voxel state: background, inclusion or obstacle
+
+    @property
+    def impedance(self) -> float:
+        """Acoustic impedance in rayl (kg/(m²·s))."""
+        return self.density * self.speed_of_sound
+
+    def validate(self) -> None:
+        checks = [("speed_of_sound", self.speed_of_sound > 0.0, "> 0 m/s"),
+                  ("density", self.density > 0.0, "> 0 kg/m³"),
+                  ("attenuation", self.attenuation >= 0.0, ">= 0 dB/cm/MHz"),
+                  ("backscatter", self.backscatter >= 0.0, ">= 0 1/m"),
+                  ("specular", 0.0 <= self.specular <= 1.0, "in [0, 1]"),
+                  ("diffuse", 0.0 <= self.diffuse <= 1.0, "in [0, 1]"),
+                  ("echo_length", 1e-5 <= self.echo_length <= 1e-2, "in [1e-5, 1e-2] m"),
+                  ("state", self.state in STATES, f"one of {sorted(STATES)}")]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"material {self.name!r}: {name}={getattr(self, name)!r} must be {allowed}")
+
+
+def rotation_from_rpy(rpy) -> np.ndarray:
+    """Fixed-axis roll, pitch, yaw (REP-103): R = Rz(yaw) · Ry(pitch) · Rx(roll)."""
+    roll, pitch, yaw = (float(a) for a in rpy)
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+
+
+def _unit(vectors: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(vectors, axis=-1, keepdims=True)
+    return vectors / np.maximum(norm, 1e-12)
+
+
+class Shape:
+    """Closed solid: inside test, outward surface normal, approximate signed distance, bounds."""
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        return self.signed_distance(points) <= 0.0
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def normal(self, points: np.ndarray) -> np.ndarray:
+        """Outward unit normal of the nearest surface, for points on or near it."""
+        raise NotImplementedError
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    @property
+    def axis_aligned_box(self) -> bool:
+        """True when the voxeliser may fill the shape's bounds directly."""
+        return False
+
+
+class Box(Shape):
+    def __init__(self, center, size, rotation: np.ndarray | None = None):
+        self.center = np.asarray(center, dtype=float)
+        self.half = 0.5 * np.asarray(size, dtype=float)
+        self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+
+    def _local(self, points):
+        return (np.asarray(points, dtype=float) - self.center) @ self.rotation
+
+    def signed_distance(self, points):
+        return np.max(np.abs(self._local(points)) - self.half, axis=-1)
+
+    def normal(self, points):
+        local = self._local(points)
+        face = np.argmax(np.abs(local) - self.half, axis=-1)
+        n_local = np.zeros_like(local)
+        np.put_along_axis(n_local, face[..., None],
+                          np.sign(np.take_along_axis(local, face[..., None], axis=-1)) + 0.0, axis=-1)
+        n_local[np.all(n_local == 0.0, axis=-1), 2] = 1.0
+        return n_local @ self.rotation.T
+
+    def bounds(self):
+        extent = np.abs(self.rotation) @ self.half
+        return self.center - extent, self.center + extent
+
+    @property
+    def axis_aligned_box(self) -> bool:
+        return bool(np.allclose(self.rotation, np.eye(3)))
+
+
+class Ellipsoid(Shape):
+    def __init__(self, center, radii, rotation: np.ndarray | None = None):
+        self.center = np.asarray(center, dtype=float)
+        self.radii = np.asarray(radii, dtype=float)
+        self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+
+    def _local(self, points):
+        return (np.asarray(points, dtype=float) - self.center) @ self.rotation
+
+    def signed_distance(self, points):
+        scaled = np.linalg.norm(self._local(points) / self.radii, axis=-1)
+        return (scaled - 1.0) * self.radii.min()
+
+    def normal(self, points):
+        gradient = self._local(points) / self.radii ** 2
+        gradient[np.all(gradient == 0.0, axis=-1), 2] = 1.0
+        return _unit(gradient @ self.rotation.T)
+
+    def bounds(self):
+        extent = np.sqrt((self.rotation ** 2) @ (self.radii ** 2))
+        return self.center - extent, self.center + extent
+
+
+class Cylinder(Shape):
+    """Rod between two end points (flat caps)."""
+
+    def __init__(self, start, end, radius: float):
+        self.start = np.asarray(start, dtype=float)
+        self.end = np.asarray(end, dtype=float)
+        self.radius = float(radius)
+        axis = self.end - self.start
+        self.length = float(np.linalg.norm(axis))
+        self.axis = axis / self.length
+
+    def _parts(self, points):
+        relative = np.asarray(points, dtype=float) - self.start
+        along = relative @ self.axis
+        radial = relative - along[..., None] * self.axis
+        return along, radial
+
+    def signed_distance(self, points):
+        along, radial = self._parts(points)
+        side = np.linalg.norm(radial, axis=-1) - self.radius
+        return np.maximum(side, np.maximum(-along, along - self.length))
+
+    def normal(self, points):
+        along, radial = self._parts(points)
+        side = np.linalg.norm(radial, axis=-1) - self.radius
+        cap = np.maximum(-along, along - self.length)
+        cap_normal = np.where((along < 0.5 * self.length)[..., None], -self.axis, self.axis)
+        return np.where((side >= cap)[..., None], _unit(radial), cap_normal)
+
+    def bounds(self):
+        extent = self.radius * np.sqrt(np.clip(1.0 - self.axis ** 2, 0.0, 1.0))
+        lo = np.minimum(self.start, self.end) - extent
+        hi = np.maximum(self.start, self.end) + extent
+        return lo, hi
+
+
+class Union(Shape):
+    def __init__(self, members: list[Shape]):
+        if not members:
+            raise ValueError("union: members must hold at least one shape")
+        self.members = list(members)
+
+    def signed_distance(self, points):
+        return np.min([m.signed_distance(points) for m in self.members], axis=0)
+
+    def normal(self, points):
+        distances = np.stack([m.signed_distance(points) for m in self.members])
+        nearest = np.argmin(np.abs(distances), axis=0)
+        normals = np.stack([m.normal(points) for m in self.members])
+        return np.take_along_axis(normals, nearest[None, ..., None], axis=0)[0]
+
+    def bounds(self):
+        lows, highs = zip(*(m.bounds() for m in self.members))
+        return np.min(lows, axis=0), np.max(highs, axis=0)
+
+
+def shape_from_dict(spec: dict) -> Shape:
+    """One shape of the phantom YAML (type box, ellipsoid, sphere, cylinder/rod or union)."""
+    kind = spec.get("type")
+    rotation = rotation_from_rpy(spec["rpy"]) if "rpy" in spec else None
+    if kind == "box":
+        return Box(spec["center"], spec["size"], rotation)
+    if kind == "ellipsoid":
+        return Ellipsoid(spec["center"], spec["radii"], rotation)
+    if kind == "sphere":
+        return Ellipsoid(spec["center"], [spec["radius"]] * 3)
+    if kind in ("cylinder", "rod"):
+        return Cylinder(spec["start"], spec["end"], spec["radius"])
+    if kind == "union":
+        return Union([shape_from_dict(member) for member in spec["members"]])
+    raise ValueError(f"shape type {kind!r} must be one of box, ellipsoid, sphere, cylinder, rod, union")
+
+
+@dataclass(frozen=True)
+class RegionVolume:
+    """Region index of every cell centre of a regular grid over the phantom's bounds."""
+
+    data: np.ndarray      # (nx, ny, nz) uint8, 0 = medium, i = shape i − 1
+    origin: np.ndarray    # corner of cell (0, 0, 0), m
+    voxel_size: float     # m
+
+
+class Phantom:
+    """Materials placed by shapes. Region 0 is the medium, region i the i-th shape and the
+    last region the material above the skin; material labels index ``materials``."""
+
+    def __init__(self, materials: list[Material], medium: str, shapes: list[tuple[str, Shape, str]],
+                 surface_z: float, bounds_min, bounds_max, above: str = "air", speckle_seed: int = 0,
+                 name: str = "phantom"):
+        self.name = name
+        self.materials = tuple(materials)
+        for material in self.materials:
+            material.validate()
+        index = {m.name: i for i, m in enumerate(self.materials)}
+        for needed in [medium, above] + [material for _, _, material in shapes]:
+            if needed not in index:
+                raise ValueError(f"phantom {name!r}: material {needed!r} must be one of {sorted(index)}")
+        if len(shapes) > 250:
+            raise ValueError(f"phantom {name!r}: shapes must number at most 250, got {len(shapes)}")
+        self.surface_z = float(surface_z)
+        self.bounds_min = np.asarray(bounds_min, dtype=float)
+        self.bounds_max = np.asarray(bounds_max, dtype=float)
+        if not np.all(self.bounds_max > self.bounds_min):
+            raise ValueError(f"phantom {name!r}: bounds max must exceed bounds min on every axis")
+        if not self.bounds_min[2] < self.surface_z <= self.bounds_max[2]:
+            raise ValueError(f"phantom {name!r}: surface_z must lie in (bounds min z, bounds max z]")
+        self.speckle_seed = int(speckle_seed)
+        self.region_names = ["medium"] + [n for n, _, _ in shapes] + ["above"]
+        self.shapes = [shape for _, shape, _ in shapes]
+        self.region_materials = np.array([index[medium]] + [index[m] for _, _, m in shapes] + [index[above]])
+        self.above_region = len(self.region_names) - 1
+        self._volumes: dict[float, RegionVolume] = {}
+
+    @classmethod
+    def from_dict(cls, spec: dict) -> "Phantom":
+        """Phantom from the structure of the phantom YAML files (see config/phantom_thesis.yaml)."""
+        allowed = {f.name for f in fields(Material)} - {"name"}
+        materials = []
+        for material_name, properties in spec["materials"].items():
+            unknown = set(properties) - allowed
+            if unknown:
+                raise ValueError(f"material {material_name!r}: unknown keys {sorted(unknown)}, allowed {sorted(allowed)}")
+            materials.append(Material(name=material_name, **properties))
+        shapes = [(entry.get("name", f"shape{i}"), shape_from_dict(entry), entry["material"])
+                  for i, entry in enumerate(spec.get("shapes", []))]
+        bounds = spec["bounds"]
+        return cls(materials, spec["medium"], shapes, spec["surface_z"], bounds["min"], bounds["max"],
+                   above=spec.get("above", "air"), speckle_seed=spec.get("speckle_seed", 0),
+                   name=spec.get("name", "phantom"))
+
+    def material(self, name: str) -> Material:
+        return next(m for m in self.materials if m.name == name)
+
+    def material_label(self, name: str) -> int:
+        return next(i for i, m in enumerate(self.materials) if m.name == name)
+
+    def region_at(self, points: np.ndarray) -> np.ndarray:
+        """Region index at each point, evaluated on the analytic shapes."""
+        points = np.asarray(points, dtype=float)
+        flat = points.reshape(-1, 3)
+        regions = np.zeros(len(flat), dtype=np.int32)
+        for start in range(0, len(flat), _CHUNK_POINTS):
+            chunk = np.clip(flat[start:start + _CHUNK_POINTS], self.bounds_min, self.bounds_max)
+            out = regions[start:start + _CHUNK_POINTS]
+            for region, shape in enumerate(self.shapes, start=1):
+                lo, hi = shape.bounds()
+                near = np.flatnonzero(np.all((chunk >= lo) & (chunk <= hi), axis=1))
+                if near.size:
+                    out[near[shape.contains(chunk[near])]] = region
+            out[flat[start:start + _CHUNK_POINTS, 2] > self.surface_z] = self.above_region
+        return regions.reshape(points.shape[:-1])
+
+    def material_at(self, points: np.ndarray) -> np.ndarray:
+        """Material label (index into ``materials``) at each point of a (..., 3) array."""
+        return self.region_materials[self.region_at(points)]
+
+    def state_of_labels(self, labels: np.ndarray) -> np.ndarray:
+        """Ground-truth voxel state of material labels."""
+        table = np.array([STATES[m.state] for m in self.materials], dtype=np.uint8)
+        return table[labels]
+
+    def voxel_states(self, voxel_map: VoxelMap, samples_per_axis: int = 2) -> np.ndarray:
+        """True voxel state of every voxel of the map (shape ``voxel_map.shape``).
+
+        Each voxel takes the state held by most of its ``samples_per_axis``³ sub-samples
+        (ties go to the higher state, as in registration): obstacle for materials marked
+        obstacle (the rod), inclusion for the cube, background for everything else.
+        """
+        if samples_per_axis < 1:
+            raise ValueError(f"samples_per_axis={samples_per_axis} must be >= 1")
+        offsets = (np.arange(samples_per_axis) + 0.5) / samples_per_axis * voxel_map.voxel_size
+        sub = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3)
+        counts = np.zeros(voxel_map.shape + (len(voxel_state.NAMES),), dtype=np.int32)
+        corners = np.stack(np.meshgrid(*[voxel_map.origin[a] + np.arange(voxel_map.shape[a]) * voxel_map.voxel_size
+                                         for a in range(3)], indexing="ij"), axis=-1)
+        state_values = np.arange(len(voxel_state.NAMES), dtype=np.uint8)
+        for offset in sub:
+            states = self.state_of_labels(self.material_at(corners + offset))
+            counts += states[..., None] == state_values
+        # argmax over reversed states picks the highest state among ties.
+        return (len(voxel_state.NAMES) - 1 - np.argmax(counts[..., ::-1], axis=-1)).astype(np.uint8)
+
+    def region_volume(self, voxel_size: float) -> RegionVolume:
+        """Region index on a grid of cell size ``voxel_size`` over the bounds, built once per size
+        (the renderer gathers from it instead of testing shapes per frame)."""
+        key = float(voxel_size)
+        if key not in self._volumes:
+            self._volumes[key] = self._voxelise(key)
+        return self._volumes[key]
+
+    def _voxelise(self, voxel_size: float) -> RegionVolume:
+        # The grid ends at the skin: the renderer treats a thin gap above it as coupling gel.
+        top = self.bounds_max.copy()
+        top[2] = self.surface_z
+        shape = tuple(int(n) for n in np.ceil((top - self.bounds_min) / voxel_size - 1e-9))
+        origin = self.bounds_min.copy()
+        origin[2] = self.surface_z - shape[2] * voxel_size
+        data = np.zeros(shape, dtype=np.uint8)
+        centers = [origin[a] + (np.arange(shape[a]) + 0.5) * voxel_size for a in range(3)]
+        for region, solid in enumerate(self.shapes, start=1):
+            lo, hi = solid.bounds()
+            ranges = [np.flatnonzero((c >= lo[a]) & (c <= hi[a])) for a, c in enumerate(centers)]
+            if any(r.size == 0 for r in ranges):
+                continue
+            (i0, i1), (j0, j1), (k0, k1) = [(r[0], r[-1] + 1) for r in ranges]
+            if solid.axis_aligned_box:
+                data[i0:i1, j0:j1, k0:k1] = region
+                continue
+            yz = np.stack(np.meshgrid(centers[1][j0:j1], centers[2][k0:k1], indexing="ij"), axis=-1)
+            step = max(1, _CHUNK_POINTS // yz[..., 0].size)
+            for i in range(i0, i1, step):
+                xs = centers[0][i:min(i + step, i1)]
+                points = np.concatenate([np.broadcast_to(xs[:, None, None, None], (len(xs),) + yz.shape[:2] + (1,)),
+                                         np.broadcast_to(yz, (len(xs),) + yz.shape)], axis=-1)
+                inside = solid.contains(points)
+                block = data[i:i + len(xs), j0:j1, k0:k1]
+                block[inside] = region
+        return RegionVolume(data=data, origin=origin, voxel_size=voxel_size)
+
+
+def load_phantom(path: str | pathlib.Path) -> Phantom:
+    """Phantom from a YAML file (see config/phantom_thesis.yaml for the format)."""
+    with open(path, encoding="utf-8") as stream:
+        return Phantom.from_dict(yaml.safe_load(stream))

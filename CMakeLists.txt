@@ -30,6 +30,25 @@ include_directories(include ${catkin_INCLUDE_DIRS} ${PCL_INCLUDE_DIRS} ${EIGEN3_
 
 # --- scan_plane_estimator (C++): ROS-free core library, thin node, benchmark ---
 # (section owned by the C++ scan-plane estimator work)
+add_library(scan_plane_estimator src/scan_plane_estimator.cpp)
+target_link_libraries(scan_plane_estimator ${PCL_LIBRARIES})
+add_executable(scan_plane_estimator_node src/scan_plane_estimator_node.cpp)
+add_dependencies(scan_plane_estimator_node ${${PROJECT_NAME}_EXPORTED_TARGETS} ${catkin_EXPORTED_TARGETS})
+target_link_libraries(scan_plane_estimator_node scan_plane_estimator ${catkin_LIBRARIES})
+add_executable(bench_scan_plane src/bench_scan_plane.cpp)
+target_link_libraries(bench_scan_plane scan_plane_estimator)
+install(TARGETS scan_plane_estimator
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_GLOBAL_BIN_DESTINATION})
+install(TARGETS scan_plane_estimator_node bench_scan_plane RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+  catkin_add_gtest(test_scan_plane_estimator test/test_scan_plane_estimator.cpp)
+  target_link_libraries(test_scan_plane_estimator scan_plane_estimator)
+  add_rostest(test/scan_plane_estimator.test DEPENDENCIES scan_plane_estimator_node)
+endif()
 # --- end scan_plane_estimator ---
 
 catkin_install_python(PROGRAMS
@@ -46,5 +65,6 @@ if(CATKIN_ENABLE_TESTING)
   catkin_run_tests_target(pytest unit pytest-unit.xml
     COMMAND "/usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test -q -p no:cacheprovider --junitxml=${PYTEST_XML}"
     WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_rostest(test/bad_inputs.test)
   add_rostest(test/guide_session.test)
 endif()

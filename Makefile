@@ -37,10 +37,15 @@ deps:
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $$missing < /dev/null; \
 	else echo "deps: all $(words $(APT_PACKAGES)) Debian packages present"; fi
 
-# A catkin workspace in ./ws with this repository linked into its src/.
+# A catkin workspace in ./ws with this repository linked into its src/: entry by entry, so that
+# tools walking the package (roslaunch, rosrun, rostest) never loop back into ws/ itself.
+PKG_LINK := $(WS)/src/freehand_us_guide
 build:
-	@mkdir -p $(WS)/src && touch $(WS)/CATKIN_IGNORE   # keeps catkin_lint out of the workspace
-	@ln -sfn $(CURDIR) $(WS)/src/freehand_us_guide
+	@mkdir -p $(PKG_LINK) && touch $(WS)/CATKIN_IGNORE   # CATKIN_IGNORE keeps catkin_lint out of ws/
+	@find $(PKG_LINK) -maxdepth 1 -type l -delete
+	@for entry in $$(ls -A $(CURDIR)); do \
+	  case $$entry in ws|results|.git|.venv) ;; *) ln -sfn $(CURDIR)/$$entry $(PKG_LINK)/$$entry ;; esac; \
+	done
 	@fresh=$$([ -d $(WS)/devel/lib/python3/dist-packages ] || echo yes); \
 	catkin_make -C $(WS) -j$(JOBS) -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=$(PYTHON) \
 	  -DCATKIN_ENABLE_TESTING=ON > $(WS)/build.log 2>&1 || { tail -n 60 $(WS)/build.log; exit 1; }; \

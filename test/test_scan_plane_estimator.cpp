@@ -431,3 +431,9 @@ TEST(ProbePose, VoxelStraightBelowUsesTheInnerNormal)
   EXPECT_NEAR(any.linear().determinant(), 1.0, 1e-9);
   EXPECT_LT((any.linear().col(2) - Vector3d::UnitZ()).norm(), 1e-12);
 }
+
+int main(int argc, char** argv)
+{
+  testing::InitGoogleTest(&argc, argv);
+  return RUN_ALL_TESTS();
+}

@@ -120,6 +120,21 @@ def _transform_matrix(transform) -> np.ndarray:
     return make_pose(matrix_from_quaternion([q.x, q.y, q.z, q.w]), [t.x, t.y, t.z])
 
 
+def _as_transform_stamped(recorded):
+    """Copy a bag's TransformStamped (rosbag gives its own generated class) into the real message
+    type, which tf2 expects."""
+    from geometry_msgs.msg import Quaternion, TransformStamped, Vector3
+
+    message = TransformStamped()
+    message.header.stamp = recorded.header.stamp
+    message.header.frame_id = recorded.header.frame_id
+    message.child_frame_id = recorded.child_frame_id
+    t, q = recorded.transform.translation, recorded.transform.rotation
+    message.transform.translation = Vector3(t.x, t.y, t.z)
+    message.transform.rotation = Quaternion(q.x, q.y, q.z, q.w)
+    return message
+
+
 def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str):
     """Stamps of the images on ``image_topic`` and the reference → probe pose at each
     (4 × 4, metres; NaN where tf cannot answer), from the bag's /tf and /tf_static."""
@@ -129,7 +144,8 @@ def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str
     start, end = bag.get_start_time(), bag.get_end_time()
     buffer = tf2_ros.BufferCore(rospy.Duration(max(end - start, 0.0) + 10.0))
     for topic, message, _ in bag.read_messages(topics=["/tf", "/tf_static"]):
-        for transform in message.transforms:
+        for recorded in message.transforms:
+            transform = _as_transform_stamped(recorded)
             if topic == "/tf_static":
                 buffer.set_transform_static(transform, "bag")
             else:

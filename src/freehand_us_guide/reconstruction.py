@@ -572,22 +572,26 @@ def labelled_point_cloud(labels: np.ndarray, pixel_to_reference: np.ndarray,
     if labels.ndim != 3 or matrices.shape != (len(labels), 4, 4):
         raise ValueError(f"labels {labels.shape} and pixel_to_reference {matrices.shape} do not match")
     valid = np.ones(len(labels), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
-    selected = np.isin(labels, np.asarray(keep, dtype=labels.dtype)) & valid[:, None, None]
-    if mask is not None:
-        selected &= np.asarray(mask, dtype=bool)[None]
-    f, v, u = np.nonzero(selected)
-    pixels = np.stack([u, v, np.zeros_like(u), np.ones_like(u)], axis=-1).astype(float)
-    points = np.einsum("nij,nj->ni", matrices[f], pixels)[:, :3]
-    point_labels = labels[f, v, u]
+    keep_mask = np.ones(labels.shape[1:], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    wanted = np.asarray(keep, dtype=labels.dtype)
+    chunks, chunk_labels = [], []
+    for frame in np.flatnonzero(valid):
+        v, u = np.nonzero(np.isin(labels[frame], wanted) & keep_mask)
+        m = matrices[frame]
+        chunks.append(np.outer(u, m[:3, 0]) + np.outer(v, m[:3, 1]) + m[:3, 3])
+        chunk_labels.append(labels[frame, v, u])
+    points = np.concatenate(chunks) if chunks else np.zeros((0, 3))
+    point_labels = np.concatenate(chunk_labels) if chunks else np.zeros(0, dtype=labels.dtype)
     if thinning is None or len(points) == 0:
         return points, point_labels
     if not thinning > 0.0:
         raise ValueError(f"thinning {thinning} must be > 0 m")
     cells = np.floor(points / thinning).astype(np.int64)
-    keys = np.concatenate([cells, point_labels[:, None].astype(np.int64)], axis=1)
-    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
+    cells -= cells.min(axis=0)
+    extent = cells.max(axis=0) + 1
+    keys = ((cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]) * 256 + point_labels
+    unique, inverse = np.unique(keys, return_inverse=True)
     counts = np.bincount(inverse, minlength=len(unique))[:, None]
     sums = np.stack([np.bincount(inverse, weights=points[:, a], minlength=len(unique))
                      for a in range(3)], axis=1)
-    return sums / counts, unique[:, 3].astype(labels.dtype)
+    return sums / counts, (unique % 256).astype(labels.dtype)

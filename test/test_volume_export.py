@@ -1,0 +1,149 @@
+"""Volume, point-cloud and voxel-map files: geometry that 3D Slicer reads in place, round trips."""
+import json
+
+import nibabel
+import numpy as np
+import pytest
+
+from freehand_us_guide import voxel_state
+from freehand_us_guide.io.map_io import load_map, save_map
+from freehand_us_guide.io.metaimage import read_metaimage
+from freehand_us_guide.io.volume_export import load_point_cloud, load_volume, save_point_cloud, save_volume
+from freehand_us_guide.reconstruction import Volume, VolumeGrid
+from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
+
+ROTATION = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90° about z
+
+
+def sample_volume(direction=np.eye(3)) -> Volume:
+    grid = VolumeGrid(origin=(0.012, -0.034, 0.056), spacing=(5e-4, 1e-3, 2e-3), shape=(4, 5, 6),
+                      direction=tuple(map(tuple, direction)))
+    data = (np.arange(4 * 5 * 6) % 251).astype(np.uint8).reshape(4, 5, 6)
+    return Volume(data=data, grid=grid)
+
+
+@pytest.mark.parametrize("suffix", [".nii", ".nii.gz", ".mha", ".mhd"])
+@pytest.mark.parametrize("rotated", [False, True])
+def test_volume_round_trip(tmp_path, suffix, rotated):
+    volume = sample_volume(ROTATION if rotated else np.eye(3))
+    path = tmp_path / f"volume{suffix}"
+    save_volume(path, volume)
+    back = load_volume(path)
+    np.testing.assert_array_equal(back.data, volume.data)
+    assert back.data.dtype == np.uint8
+    np.testing.assert_allclose(back.grid.origin, volume.grid.origin, atol=1e-12)
+    np.testing.assert_allclose(back.grid.spacing, volume.grid.spacing, atol=1e-12)
+    np.testing.assert_allclose(back.grid.direction, volume.grid.direction, atol=1e-12)
+
+
+def test_metaimage_is_reference_frame_in_lps_millimetres(tmp_path):
+    volume = sample_volume()
+    save_volume(tmp_path / "v.mha", volume)
+    meta = read_metaimage(tmp_path / "v.mha")
+    assert meta.offset == pytest.approx((12.0, -34.0, 56.0))
+    assert meta.spacing == pytest.approx((0.5, 1.0, 2.0))
+    assert meta.fields["DimSize"] == "4 5 6" and meta.fields["AnatomicalOrientation"] == "RAI"
+    # File order is x fastest: voxel [i, j, k] sits at data[k, j, i].
+    assert meta.data[5, 4, 3] == volume.data[3, 4, 5]
+
+
+def test_nifti_affine_is_the_same_place_in_ras(tmp_path):
+    volume = sample_volume(ROTATION)
+    save_volume(tmp_path / "v.nii.gz", volume)
+    save_volume(tmp_path / "v.mha", volume)
+    image = nibabel.load(str(tmp_path / "v.nii.gz"))
+    assert image.header.get_xyzt_units()[0] == "mm"
+    assert int(image.header["qform_code"]) == 1 and int(image.header["sform_code"]) == 1
+    np.testing.assert_allclose(image.header.get_qform(), image.affine, atol=1e-6)
+    voxel = np.array([3, 1, 4, 1.0])
+    ras = image.affine @ voxel
+    meta = read_metaimage(tmp_path / "v.mha")
+    lps = np.asarray(meta.offset) + meta.direction @ (np.asarray(meta.spacing) * voxel[:3])
+    np.testing.assert_allclose(ras[:3], [-lps[0], -lps[1], lps[2]], atol=1e-9)
+    expected_m = np.asarray(volume.grid.origin) + ROTATION @ (np.asarray(volume.grid.spacing) * voxel[:3])
+    np.testing.assert_allclose(lps, expected_m * 1000.0, atol=1e-9)
+
+
+def test_volume_rejects_unknown_suffix_and_bad_shape(tmp_path):
+    with pytest.raises(ValueError, match="file type"):
+        save_volume(tmp_path / "v.nrrd", sample_volume())
+    broken = sample_volume()
+    broken.data = broken.data[:, :, :2]
+    with pytest.raises(ValueError, match="grid"):
+        save_volume(tmp_path / "v.mha", broken)
+
+
+@pytest.mark.parametrize("suffix", [".pcd", ".ply"])
+def test_point_cloud_round_trip_with_labels(tmp_path, suffix):
+    rng = np.random.default_rng(7)
+    points = rng.uniform(-0.1, 0.1, size=(50, 3))
+    labels = rng.choice([voxel_state.INCLUSION, voxel_state.OBSTACLE], size=50)
+    path = tmp_path / f"cloud{suffix}"
+    save_point_cloud(path, points, labels)
+    back, back_labels = load_point_cloud(path)
+    np.testing.assert_allclose(back, points, atol=1e-7)
+    np.testing.assert_array_equal(back_labels, labels)
+    unlabelled = tmp_path / f"plain{suffix}"
+    save_point_cloud(unlabelled, points[:3])
+    plain, none = load_point_cloud(unlabelled)
+    assert none is None and plain.shape == (3, 3)
+
+
+def test_pcd_header_is_pcl_point_xyzl_in_metres(tmp_path):
+    save_point_cloud(tmp_path / "c.pcd", [[0.01, -0.02, 0.03], [0.5, 0.25, -1.0]], [2, 3])
+    lines = (tmp_path / "c.pcd").read_text().splitlines()
+    header = dict(line.split(" ", 1) for line in lines[1:11])
+    assert header["FIELDS"] == "x y z label" and header["TYPE"] == "F F F U"
+    assert header["POINTS"] == "2" and header["WIDTH"] == "2" and header["DATA"] == "ascii"
+    assert lines[11].split() == ["0.01", "-0.02", "0.03", "2"]
+
+
+def test_ply_is_lps_millimetres_coloured_by_label(tmp_path):
+    save_point_cloud(tmp_path / "c.ply", [[0.01, -0.02, 0.03]], [voxel_state.INCLUSION])
+    lines = (tmp_path / "c.ply").read_text().splitlines()
+    assert "comment SPACE=LPS" in lines and "element vertex 1" in lines
+    values = lines[lines.index("end_header") + 1].split()
+    assert [float(v) for v in values[:3]] == [10.0, -20.0, 30.0]
+    assert values[3:] == ["255", "0", "0", "2"]  # inclusion red
+
+
+def test_point_cloud_rejects_mismatched_labels(tmp_path):
+    with pytest.raises(ValueError, match="labels"):
+        save_point_cloud(tmp_path / "c.pcd", np.zeros((3, 3)), [1, 2])
+
+
+def test_voxel_map_snapshot_round_trip(tmp_path):
+    config = RoiConfig(center=(0.01, 0.0, -0.1), size=(0.02, 0.03, 0.01), voxel_size=0.002,
+                       priority_boxes=((0.0, -0.01, -0.105, 0.01, 0.01, -0.1),))
+    original = VoxelMap(config)
+    rng = np.random.default_rng(1)
+    original.state[:] = rng.integers(0, 4, size=original.shape)
+    original.blurred[:] = rng.random(original.shape) < 0.2
+    path = tmp_path / "map.npz"
+    save_map(path, original)
+    restored = load_map(path)
+    assert restored.config == config
+    assert restored.shape == original.shape
+    np.testing.assert_array_equal(restored.state, original.state)
+    np.testing.assert_array_equal(restored.blurred, original.blurred)
+    np.testing.assert_array_equal(restored.priority, original.priority)
+    assert restored.priority.any()
+    assert restored.counts() == original.counts() and restored.coverage() == original.coverage()
+
+
+def test_voxel_map_snapshot_refuses_other_versions_and_shapes(tmp_path):
+    original = VoxelMap(RoiConfig(size=(0.02, 0.02, 0.02), voxel_size=0.002))
+    save_map(tmp_path / "map.npz", original)
+    with np.load(tmp_path / "map.npz") as archive:
+        contents = dict(archive)
+    np.savez(tmp_path / "future.npz", **{**contents, "format_version": np.int64(99)})
+    with pytest.raises(ValueError, match="format 99"):
+        load_map(tmp_path / "future.npz")
+    np.savez(tmp_path / "cut.npz", **{**contents, "state": contents["state"][:2]})
+    with pytest.raises(ValueError, match="state grid"):
+        load_map(tmp_path / "cut.npz")
+    fields = json.loads(str(contents["roi_config"]))
+    fields["colour"] = "blue"
+    np.savez(tmp_path / "odd.npz", **{**contents, "roi_config": np.array(json.dumps(fields))})
+    with pytest.raises(ValueError, match="colour"):
+        load_map(tmp_path / "odd.npz")

@@ -37,9 +37,10 @@ session:
   auto_complete: true
   max_refine_paths: 3
   refine_tilt: 0.17453292519943295  # 10°
+  max_attempts: 2            # paths predicting a voxel visible before it stops attracting the planner
   completion:
     position_tolerance: 0.008
-    angle_tolerance: 0.26
+    angle_tolerance: 0.14     # rad (8°)
     required_fraction: 0.8
 node:
   tf_timeout: 0.3            # s to wait for the pose at an image's stamp before dropping it

@@ -90,3 +90,36 @@ def test_refine_paths_are_queued_and_done_after():
 def test_session_config_is_validated():
     with pytest.raises(ValueError, match="coverage_threshold"):
         SessionConfig(coverage_threshold=1.5).validate()
+
+
+def test_a_probe_resting_at_the_end_of_a_short_fan_does_not_complete_it():
+    from freehand_us_guide.geometry import upright_probe_pose
+    poses = [upright_probe_pose(0.0, 0.0, -0.1, 0.0, np.radians(t)) for t in (-10, -5, 0)]
+    progress = PathProgress(ScanPath(id=1, kind=PathKind.FAN, poses=poses, anchor=poses[-1]))
+    for _ in range(10):
+        progress.update(poses[-1])
+    assert not progress.complete and progress.fraction == pytest.approx(1 / 3)
+    for pose in poses:
+        progress.update(pose)
+    assert progress.complete
+
+
+def test_voxels_a_path_failed_to_reveal_stop_attracting_the_planner():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    voxel_map.state[:] = voxel_state.BACKGROUND
+    voxel_map.state[10:14, 10:14, 2:6] = voxel_state.UNKNOWN   # hidden for real: images never reveal it
+    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(coverage_threshold=1.0, max_attempts=2))
+    path = session.start()
+    anchors = []
+    for _ in range(4):
+        for pose in path.poses:
+            session.observe_pose(pose)
+        path = session.complete_current("tracking")
+        if path is None:
+            break
+        anchors.append(path.anchor[:3, 3])
+    # The initial scan and one guided path predicted it visible; then it is given up and guidance ends.
+    assert len(anchors) == 1
+    assert session.phase == Phase.BLURRED
+    assert session.given_up.sum() == 4 * 4 * 4
+    assert voxel_map.coverage() < 1.0     # coverage still counts them as unknown

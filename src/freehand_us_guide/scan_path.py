@@ -44,13 +44,15 @@ class CompletionConfig:
     """Tolerances for deciding that the operator has performed a path.
 
     They must exceed the operator's pose noise plus tracker drift (the thesis disabled its
-    Euclidean check because tracking errors tripped it): a waypoint counts as reached when the
-    probe came within ``position_tolerance`` and ``angle_tolerance`` of it at any time.
+    Euclidean check because tracking errors tripped it). A waypoint counts as reached when it is
+    the waypoint nearest to the tracked probe and within ``position_tolerance`` and
+    ``angle_tolerance`` of it; "nearest" keeps a probe that rests at one end of a short sweep
+    from ticking off the whole sweep at once.
     """
 
     position_tolerance: float = 0.008   # m
-    angle_tolerance: float = 0.26       # rad (≈ 15°)
-    required_fraction: float = 0.8      # of waypoints reached, the last one included
+    angle_tolerance: float = 0.14       # rad (≈ 8°)
+    required_fraction: float = 0.8      # of waypoints reached, the first and the last included
 
 
 @dataclass
@@ -60,16 +62,25 @@ class PathProgress:
     path: ScanPath
     config: CompletionConfig = field(default_factory=CompletionConfig)
 
+    # Moving from one reached waypoint to another this close (in waypoints) reaches those between:
+    # noise may make a neighbour the nearest one while the probe passes a waypoint.
+    bridge: int = 3
+
     def __post_init__(self):
         self.reached = np.zeros(len(self.path.poses), dtype=bool)
+        self._last: int | None = None
 
     def update(self, probe_pose: np.ndarray) -> None:
-        positions = self.path.poses[:, :3, 3]
-        near = np.linalg.norm(positions - probe_pose[:3, 3], axis=1) <= self.config.position_tolerance
-        if not near.any():
+        cfg = self.config
+        distance = np.linalg.norm(self.path.poses[:, :3, 3] - probe_pose[:3, 3], axis=1)
+        angle = rotation_angle(self.path.poses[:, :3, :3], probe_pose[:3, :3])
+        nearest = int(np.argmin(distance / cfg.position_tolerance + angle / cfg.angle_tolerance))
+        if distance[nearest] > cfg.position_tolerance or angle[nearest] > cfg.angle_tolerance:
             return
-        aligned = rotation_angle(self.path.poses[near, :3, :3], probe_pose[:3, :3]) <= self.config.angle_tolerance
-        self.reached[np.flatnonzero(near)[aligned]] = True
+        self.reached[nearest] = True
+        if self._last is not None and abs(nearest - self._last) <= self.bridge:
+            self.reached[min(nearest, self._last):max(nearest, self._last) + 1] = True
+        self._last = nearest
 
     @property
     def fraction(self) -> float:
@@ -77,4 +88,4 @@ class PathProgress:
 
     @property
     def complete(self) -> bool:
-        return bool(self.reached[-1]) and self.fraction >= self.config.required_fraction
+        return bool(self.reached[0] and self.reached[-1]) and self.fraction >= self.config.required_fraction

@@ -9,6 +9,7 @@ from enum import Enum
 
 import numpy as np
 
+from . import voxel_state
 from .geometry import make_pose, rot_x
 from .planner import Planner
 from .scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
@@ -30,6 +31,7 @@ class SessionConfig:
     auto_complete: bool = True           # detect path completion from the tracked pose
     max_refine_paths: int = 3            # REFINE paths in the blurred phase
     refine_tilt: float = math.radians(10.0)  # REFINE paths rock the probe this much about the pose
+    max_attempts: int = 2                # paths that predicted a voxel visible before it stops attracting
     completion: CompletionConfig = field(default_factory=CompletionConfig)
 
     def validate(self) -> None:
@@ -37,6 +39,7 @@ class SessionConfig:
         check_range("max_paths", self.max_paths, 1, 10000)
         check_range("max_refine_paths", self.max_refine_paths, 0, 100)
         check_range("refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
+        check_range("max_attempts", self.max_attempts, 1, 255)
         check_range("completion/position_tolerance", self.completion.position_tolerance, 1e-4, 0.1)
         check_range("completion/angle_tolerance", self.completion.angle_tolerance, 1e-3, math.pi)
         check_range("completion/required_fraction", self.completion.required_fraction, 0.0, 1.0)
@@ -73,6 +76,9 @@ class GuideSession:
         self.refine_queue: list[ScanPath] = []
         self.last_planning_time = 0.0
         self._next_id = 0
+        # How often a completed path predicted each voxel visible while it stayed unknown: voxels in
+        # shadows the images reveal but the map does not explain yet stop attracting the planner.
+        self.attempts = np.zeros(voxel_map.shape, dtype=np.uint8)
 
     def _suggest(self, path: ScanPath, planning_time: float) -> ScanPath:
         self.current = path
@@ -107,6 +113,7 @@ class GuideSession:
         record = self.records[-1]
         record.completed_at, record.completed_by = self.clock(), by
         record.coverage_at_end = self.map.coverage()
+        self._count_attempts(self.current)
         previous = self.current.anchor[:2, 3]
         self.current, self.progress = None, None
         if self.phase in (Phase.INITIAL, Phase.GUIDING):
@@ -121,12 +128,31 @@ class GuideSession:
         self.phase = Phase.DONE
         return None
 
+    def _count_attempts(self, path: ScanPath) -> None:
+        predicted = np.unique(np.concatenate([self.planner.visible_voxels(self.map, p) for p in path.poses]))
+        missed = predicted[self.map.state.reshape(-1)[predicted] == voxel_state.UNKNOWN]
+        attempts = self.attempts.reshape(-1)
+        attempts[missed] = np.minimum(attempts[missed] + 1, 255)
+
+    @property
+    def given_up(self) -> np.ndarray:
+        """Unknown voxels that max_attempts paths predicted visible and did not reveal."""
+        return (self.attempts >= self.config.max_attempts) & (self.map.state == voxel_state.UNKNOWN)
+
+    def _planning_map(self) -> VoxelMap:
+        given_up = self.given_up
+        if not given_up.any():
+            return self.map
+        planning = self.map.copy()
+        planning.state[given_up] = voxel_state.BACKGROUND   # worth nothing to the planner, blocks nothing
+        return planning
+
     def _plan(self, previous: np.ndarray) -> ScanPath | None:
         guided = sum(1 for r in self.records if r.kind != PathKind.INITIAL.name)
         if self.map.coverage() >= self.config.coverage_threshold or guided >= self.config.max_paths:
             return None
         started = time.perf_counter()
-        path = self.planner.next_path(self.map, self._next_id, previous)
+        path = self.planner.next_path(self._planning_map(), self._next_id, previous)
         self.last_planning_time = time.perf_counter() - started
         if path is None:
             return None

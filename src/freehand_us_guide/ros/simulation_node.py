@@ -21,13 +21,13 @@ class SimulationNode:
     def __init__(self):
         self.probe = read_probe_setup()
         params = rospy.get_param("~", {})
-        self.rate = float(params.get("rate", 20.0))
+        self.rate = float(params.get("publish_rate", 20.0))
         self.true_frame = params.get("true_frame", "sim_probe")
         try:
-            check_range("~rate", self.rate, 0.1, 200.0)
+            check_range("~publish_rate", self.rate, 0.1, 200.0)
             phantom = load_phantom(params["phantom"])
         except (KeyError, OSError, ValueError) as error:
-            rospy.logfatal(f"simulation_node: parameter '~phantom' (a phantom YAML file) or '~rate': {error}")
+            rospy.logfatal(f"simulation_node: parameter '~phantom' (a phantom YAML file) or '~publish_rate': {error}")
             raise SystemExit(2) from error
         renderer = read_config(lambda p: from_mapping(RendererConfig, p.get("renderer"), "~renderer"))
         rospy.loginfo("simulation_node: preparing the phantom volumes ...")

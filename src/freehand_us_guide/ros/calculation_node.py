@@ -52,8 +52,8 @@ class CalculationNode:
         self.last_stamp = rospy.Time(0)
         self.last_pose: np.ndarray | None = None
         self.coverage_log: list[tuple[float, float]] = []
-        self.ghost_index = 0
         self.results_written = False
+        self.display = markers.GuideDisplay(self.frames)
 
         # Transforms are validated before they reach the buffer, so a bad pose is counted by reason
         # (tf2 itself would only log and discard it).
@@ -250,19 +250,7 @@ class CalculationNode:
         self.status_pub.publish(status)
 
     def _publish_markers(self) -> None:
-        stamp = rospy.Time.now()
-        items = markers.voxel_markers(self.map, self.frames.map, stamp)
-        items.append(markers.tracked_probe_marker(self.frames.probe, stamp))
-        current = self.session.current
-        if current is not None:
-            self.ghost_index += 1
-            items += markers.path_markers(current, self.frames.map, stamp, self.ghost_index)
-        text = (f"{self.session.phase.value}  coverage {100 * self.map.coverage():.1f} %\n"
-                f"{current.description if current is not None else 'done'}")
-        top = self.map.origin + np.asarray(self.map.shape) * self.map.voxel_size
-        items.append(markers.status_marker(text, (0.0, top[1] + 0.02, top[2] + 0.04), self.frames.map, stamp))
-        self.marker_pub.publish(markers.marker_array(items))
-
+        self.marker_pub.publish(self.display.markers(self.map, self.session, rospy.Time.now()))
 
 def main() -> None:
     rospy.init_node("calculation_node")

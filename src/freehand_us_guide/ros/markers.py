@@ -8,6 +8,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from .. import voxel_state
 from ..scan_path import ScanPath
+from ..session import GuideSession
 from ..voxel_map import VoxelMap
 from .conversions import matrix_to_pose
 
@@ -94,5 +95,23 @@ def status_marker(text: str, position, frame: str, stamp) -> Marker:
     return marker
 
 
-def marker_array(markers: list[Marker]) -> MarkerArray:
-    return MarkerArray(markers=markers)
+class GuideDisplay:
+    """Everything the operator sees in RViz, as one MarkerArray per update."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        self.ghost_index = 0
+
+    def markers(self, voxel_map: VoxelMap, session: GuideSession, stamp) -> MarkerArray:
+        frame = self.frames.map
+        items = voxel_markers(voxel_map, frame, stamp)
+        items.append(tracked_probe_marker(self.frames.probe, stamp))
+        current = session.current
+        if current is not None:
+            self.ghost_index += 1
+            items += path_markers(current, frame, stamp, self.ghost_index)
+        text = (f"{session.phase.value}  coverage {100 * voxel_map.coverage():.1f} %\n"
+                f"{current.description if current is not None else 'done'}")
+        top = voxel_map.origin + np.asarray(voxel_map.shape) * voxel_map.voxel_size
+        items.append(status_marker(text, (0.0, top[1] + 0.02, top[2] + 0.04), frame, stamp))
+        return MarkerArray(markers=items)

@@ -252,6 +252,7 @@ class CalculationNode:
     def _publish_markers(self) -> None:
         self.marker_pub.publish(self.display.markers(self.map, self.session, rospy.Time.now()))
 
+
 def main() -> None:
     rospy.init_node("calculation_node")
     CalculationNode().run()

@@ -55,8 +55,9 @@ Cloud::Ptr sphereCloud(const Sphere& sphere, int count, double noise, std::mt199
   Cloud::Ptr cloud(new Cloud);
   for (int i = 0; i < count; ++i)
   {
-    const Vector3d p = sphere.centre + sphere.radius * fibonacci(i, count) +
-                       (noise > 0.0 ? Vector3d(jitter(generator), jitter(generator), jitter(generator)) : Vector3d::Zero());
+    Vector3d p = sphere.centre + sphere.radius * fibonacci(i, count);
+    if (noise > 0.0)
+      p += Vector3d(jitter(generator), jitter(generator), jitter(generator));
     cloud->push_back(pcl::PointXYZ(p.x(), p.y(), p.z()));
   }
   return cloud;
@@ -147,6 +148,12 @@ int main(int argc, char** argv)
     for (const auto& plane : estimator.estimate(voxels, kViewpoint))
       valid_flat += plane.valid;
   });
+  int on_normal_line = 0;  // contacts where the normal line meets the skin; the rest come from eq. 4.9
+  for (std::size_t q = 0; q < voxels.size(); ++q)
+  {
+    const auto plane = estimator.estimate(voxels[q], kViewpoint);
+    on_normal_line += plane.valid && (plane.skin_point - voxels[q]).normalized().dot(plane.inner_normal) > 1.0 - 1e-9;
+  }
   const double skin_setup_ms = medianMs(std::max(1, repeats / 4), [&] { estimator.setSkinSurface(skin); });
   int valid_skin = 0;
   const double skin_ms = medianMs(repeats, [&] {
@@ -160,22 +167,28 @@ int main(int argc, char** argv)
   {
     const auto clean = sphereNormalError(radius, 0.0, generator);
     const auto noisy = sphereNormalError(radius, kNoise, generator);
-    std::printf("sphere r=%2.0f mm, 2 mm spacing: normal error max %.2f° median %.2f° (0.2 mm noise: max %.2f° median %.2f°)\n",
+    std::printf("sphere r=%2.0f mm, 2 mm spacing: normal error max %.2f° median %.2f° "
+                "(0.2 mm noise: max %.2f° median %.2f°)\n",
                 radius * 1e3, clean.first, clean.second, noisy.first, noisy.second);
-    accuracy << (accuracy.tellp() > 0 ? ", " : "") << "\"r" << std::lround(radius * 1e3) << "mm\": {\"max\": " << clean.first
-             << ", \"median\": " << clean.second << ", \"max_noisy\": " << noisy.first << ", \"median_noisy\": "
-             << noisy.second << "}";
+    accuracy << (accuracy.tellp() > 0 ? ", " : "") << "\"r" << std::lround(radius * 1e3) << "mm\": {\"max\": "
+             << clean.first << ", \"median\": " << clean.second << ", \"max_noisy\": " << noisy.first
+             << ", \"median_noisy\": " << noisy.second << "}";
   }
 
   std::printf("inner cloud %zu points, %d queries, %d repeats (median)\n", inner->size(), kQueries, repeats);
   std::printf("k-d tree build %.2f ms; normals %.2f ms (%d with a normal)\n", build_ms, normals_ms, with_normal);
-  std::printf("full estimate, flat skin %.2f ms (%d valid); skin cloud of %zu points: setup %.1f ms, estimate %.2f ms (%d valid)\n",
-              flat_ms, valid_flat, skin->size(), skin_setup_ms, skin_ms, valid_skin);
-  std::printf("{\"normals_ms_20k_1000q\": %.3f, \"kdtree_build_ms_20k\": %.3f, \"estimate_flat_skin_ms_20k_1000q\": %.3f, "
-              "\"estimate_skin_cloud_ms_20k_1000q\": %.3f, \"skin_cloud_setup_ms\": %.3f, \"skin_cloud_points\": %zu, "
-              "\"valid_flat_skin\": %d, \"valid_skin_cloud\": %d, \"queries\": %d, \"inner_points\": %zu, \"repeats\": %d, "
-              "\"sphere_normal_error_deg\": {%s}}\n",
-              normals_ms, build_ms, flat_ms, skin_ms, skin_setup_ms, skin->size(), valid_flat, valid_skin, kQueries,
-              inner->size(), repeats, accuracy.str().c_str());
+  std::printf("full estimate, flat skin %.2f ms (%d valid, %d on the normal line)\n", flat_ms, valid_flat,
+              on_normal_line);
+  std::printf("skin cloud of %zu points: setup %.1f ms, full estimate %.2f ms (%d valid)\n", skin->size(),
+              skin_setup_ms, skin_ms, valid_skin);
+  std::ostringstream json;
+  json << "{\"normals_ms_20k_1000q\": " << normals_ms << ", \"kdtree_build_ms_20k\": " << build_ms
+       << ", \"estimate_flat_skin_ms_20k_1000q\": " << flat_ms << ", \"estimate_skin_cloud_ms_20k_1000q\": " << skin_ms
+       << ", \"skin_cloud_setup_ms\": " << skin_setup_ms << ", \"skin_cloud_points\": " << skin->size()
+       << ", \"valid_flat_skin\": " << valid_flat << ", \"on_normal_line_flat_skin\": " << on_normal_line
+       << ", \"valid_skin_cloud\": " << valid_skin << ", \"queries\": " << kQueries
+       << ", \"inner_points\": " << inner->size() << ", \"repeats\": " << repeats
+       << ", \"sphere_normal_error_deg\": {" << accuracy.str() << "}}";
+  std::printf("%s\n", json.str().c_str());
   return 0;
 }

@@ -16,6 +16,7 @@ namespace
 {
 constexpr double kTolerance = 1e-9;  // m, slack of the workspace and image bounds
 constexpr double kCoarseFactor = 5.0;  // coarse skin sampling of eq. 4.9, in skin spacings
+constexpr double kWeightWidth = 0.7;   // σ of the eq. 4.6 weights, in median neighbour distances
 
 // Closed or half-open range check that also rejects NaN.
 template <typename T>
@@ -36,14 +37,15 @@ pcl::PointXYZ toPoint(const Eigen::Vector3d& p)
 }
 
 // Unit normal of the least-squares plane through the neighbours (eq. 4.5–4.7), sign arbitrary.
-// The weights ξ_i of eq. 4.6 fall off with the distance to the query (Gaussian, σ = 0.7 × the
-// median neighbour distance): on curved surfaces the plane of an uneven neighbourhood tilts
-// towards its far side, and down-weighting that side halves the error at 2 mm spacing.
+// The weights ξ_i of eq. 4.6 fall off with the distance to the query (Gaussian, σ = kWeightWidth
+// × the median neighbour distance): on curved surfaces the plane of an uneven neighbourhood tilts
+// towards its far side; down-weighting that side cuts the noise-free error by about 40 %
+// (sphere of radius 15 mm sampled at 2 mm: largest error 2.7° unweighted, 1.6° weighted).
 // ``distances_squared`` ascending, as FLANN returns them.
 Eigen::Vector3d pcaNormal(const Cloud& cloud, const pcl::Indices& indices, const std::vector<float>& distances_squared)
 {
   const double median_squared = distances_squared[distances_squared.size() / 2];
-  const double two_sigma_squared = 2.0 * 0.49 * median_squared + 1e-12;
+  const double two_sigma_squared = 2.0 * kWeightWidth * kWeightWidth * median_squared + 1e-12;
   Eigen::VectorXd weights(indices.size());
   Eigen::Matrix3Xd points(3, indices.size());
   for (std::size_t i = 0; i < indices.size(); ++i)
@@ -228,9 +230,9 @@ void ScanPlaneEstimator::setSkinSurface(const Cloud::ConstPtr& cloud)
   }
 
   // One skin point per cube of kCoarseFactor typical spacings: the first pass of the search.
-  std::nth_element(nearest_distances.begin(), nearest_distances.begin() + nearest_distances.size() / 2,
-                   nearest_distances.end());
-  coarse_spacing_ = std::max(kCoarseFactor * static_cast<double>(nearest_distances[nearest_distances.size() / 2]), 1e-4);
+  const auto median = nearest_distances.begin() + nearest_distances.size() / 2;
+  std::nth_element(nearest_distances.begin(), median, nearest_distances.end());
+  coarse_spacing_ = std::max(kCoarseFactor * static_cast<double>(*median), 1e-4);
   std::unordered_set<std::int64_t> occupied;
   Cloud::Ptr coarse(new Cloud);
   for (std::size_t i = 0; i < skin_points_.size(); ++i)

@@ -220,9 +220,10 @@ TEST(InnerNormal, NoisySurfacesWithinTenDegrees)
     const auto on_plane = plane.innerNormal(centre + offset * normal.unitOrthogonal(), kViewpoint);
     ASSERT_TRUE(on_plane.has_value());
     EXPECT_LT(angleBetween(*on_plane, normal), 10.0 * kDegree);
-    const double phi = 90.0 * kDegree + 6.0 * offset / 0.01 * 10.0 * kDegree;  // 30°…150°
+    const double phi = (90.0 + 6000.0 * offset) * kDegree;  // 30°…150° around the axis
     const Vector3d radial(std::cos(phi), 0.0, std::sin(phi));
-    const auto on_cylinder = cylinder.innerNormal(centre + kCylinderRadius * radial + Vector3d(0, offset, 0), kViewpoint);
+    const Vector3d voxel = centre + kCylinderRadius * radial + Vector3d(0.0, offset, 0.0);
+    const auto on_cylinder = cylinder.innerNormal(voxel, kViewpoint);
     ASSERT_TRUE(on_cylinder.has_value());
     EXPECT_LT(angleBetween(*on_cylinder, radial), 10.0 * kDegree);
   }
@@ -232,7 +233,8 @@ TEST(InnerNormal, PointsTowardsTheViewpoint)
 {
   const ScanPlaneEstimator estimator = estimatorOn(planeCloud(Vector3d(0, 0, -0.13), Vector3d::UnitZ(), 0.02));
   const Vector3d voxel(0.004, 0.002, -0.13);
-  for (const Vector3d& viewpoint : { Vector3d(0.0, 0.0, 0.0), Vector3d(0.03, -0.02, -0.3), Vector3d(0.0, 0.5, -0.1299) })
+  for (const Vector3d& viewpoint :
+       { Vector3d(0.0, 0.0, 0.0), Vector3d(0.03, -0.02, -0.3), Vector3d(0.0, 0.5, -0.1299) })
   {
     const auto normal = estimator.innerNormal(voxel, viewpoint);
     ASSERT_TRUE(normal.has_value());

@@ -168,6 +168,9 @@ def test_unknown_orientation_flip_and_unsupported_settings(tmp_path):
         '</PlusConfiguration>')
     with pytest.raises(ValueError, match="CompoundingMode"):
         read_plus_config(tmp_path / "d.xml")
+    write_config(tmp_path / "e.xml", 'PixelRejectionThreshold="20" SkipInterval="2"')
+    with pytest.raises(ValueError, match="PixelRejectionThreshold, SkipInterval"):
+        read_plus_config(tmp_path / "e.xml")
 
 
 def test_fan_parameters_are_read_in_radians_and_pixels(tmp_path):
@@ -221,6 +224,13 @@ def test_mean_keeps_plus_integer_rounding_and_max_latest_differ():
     assert mean == 11
     assert paste(frames, at_same_place, compounding="max").volume.data[0, 0, 0] == 14
     assert paste(frames[::-1], at_same_place, compounding="latest").volume.data[0, 0, 0] == 10
+
+
+def test_mean_past_255_hits_follows_plus_overflow_rule():
+    frames = [np.full((1, 1), 10, np.uint8)] * 255 + [np.full((1, 1), 200, np.uint8)]
+    result = paste(frames, [in_plane(0.0)] * len(frames), compounding="mean")
+    assert result.accumulation[0, 0, 0] == 255 * 256  # saturated: no further weight
+    assert result.volume.data[0, 0, 0] == int(0.99609375 * 200 + 0.00390625 * 10)  # PLUS's recursive filter
 
 
 def test_linear_splats_with_trilinear_weights():

@@ -225,7 +225,7 @@ def grid_from_frames(pixel_to_reference: np.ndarray, rows: int, columns: int,
     if len(points) == 0:
         raise ValueError("no frame with a valid pose: the output grid cannot be sized")
     low, high = points.min(axis=0), points.max(axis=0)
-    shape = tuple(int(np.floor((h - l) / s + 0.5)) + 1 for l, h, s in zip(low, high, spacing))
+    shape = tuple(int(np.floor((hi - lo) / s + 0.5)) + 1 for lo, hi, s in zip(low, high, spacing))
     return VolumeGrid(tuple(float(x) for x in low), spacing, shape)
 
 
@@ -250,22 +250,23 @@ def _paste_nearest(frames, matrices, valid, mask, out, acc, mode):
                 if i < 0 or j < 0 or k < 0 or i >= nx or j >= ny or k >= nz:
                     continue
                 value = frames[f, v, u]
-                if mode == 0:
+                if mode == _MEAN:
                     a = np.int64(acc[i, j, k])
-                    if a <= 65279:
-                        new_a = a + 256
-                        out[i, j, k] = (np.int64(value) * 256 + np.int64(out[i, j, k]) * a) // new_a
+                    if a <= ACCUMULATION_THRESHOLD:
+                        new_a = a + ACCUMULATION_MULTIPLIER
+                        out[i, j, k] = ((np.int64(value) * ACCUMULATION_MULTIPLIER + np.int64(out[i, j, k]) * a)
+                                        // new_a)
                         acc[i, j, k] = new_a
                     else:
                         # PLUS's overflow branch: recursive filter, nearly 'latest'
                         out[i, j, k] = int(0.99609375 * value + 0.00390625 * out[i, j, k])
-                elif mode == 1:
+                elif mode == _MAX:
                     if value > out[i, j, k]:
                         out[i, j, k] = value
-                    acc[i, j, k] = 256
+                    acc[i, j, k] = ACCUMULATION_MULTIPLIER
                 else:
                     out[i, j, k] = value
-                    acc[i, j, k] = 256
+                    acc[i, j, k] = ACCUMULATION_MULTIPLIER
 
 
 @numba.njit(cache=True, nogil=True)
@@ -311,17 +312,19 @@ def _paste_linear(frames, matrices, valid, mask, out, acc, mode):
                     i = i1 if corner & 4 else i0
                     j = j1 if corner & 2 else j0
                     k = k1 if corner & 1 else k0
-                    a = acc[i, j, k] / 256.0
-                    if mode == 0:
+                    a = acc[i, j, k] / ACCUMULATION_MULTIPLIER
+                    if mode == _MEAN:
                         total = w + a
                         out[i, j, k] = int(np.floor((w * value + a * out[i, j, k]) / total + 0.5))
-                        a = total * 256.0
-                    elif w >= 0.125 and (mode == 2 or value > out[i, j, k]):
+                        a = total * ACCUMULATION_MULTIPLIER
+                    elif w >= 0.125 and (mode == _LATEST or value > out[i, j, k]):
+                        # PLUS applies max / latest only to corners with at least 1/8 of the pixel.
                         out[i, j, k] = value
-                        a = w * 256.0
+                        a = w * ACCUMULATION_MULTIPLIER
                     else:
                         continue
-                    acc[i, j, k] = 65535 if a >= 65535.0 else int(np.floor(a + 0.5))
+                    acc[i, j, k] = (ACCUMULATION_MAXIMUM if a >= ACCUMULATION_MAXIMUM
+                                    else int(np.floor(a + 0.5)))
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)

@@ -162,6 +162,20 @@ def _compounding(element) -> str:
     return "mean"
 
 
+def _refuse_unsupported(element) -> None:
+    """Settings that would change PLUS's result but are not implemented here are an error,
+    not silently dropped."""
+    unsupported = []
+    if element.get("PixelRejectionThreshold") is not None:
+        unsupported.append("PixelRejectionThreshold")
+    if int(float(element.get("SkipInterval", "1"))) > 1:
+        unsupported.append("SkipInterval > 1")
+    if (element.get("EnableFanAnglesAutoDetect") or "FALSE").upper() == "TRUE":
+        unsupported.append("EnableFanAnglesAutoDetect")
+    if unsupported:
+        raise ValueError(f"VolumeReconstruction settings not supported: {', '.join(unsupported)}")
+
+
 def read_plus_config(path) -> PlusConfig:
     """CoordinateDefinitions and VolumeReconstruction of a PLUS configuration file."""
     root = ET.parse(path).getroot()
@@ -174,6 +188,7 @@ def read_plus_config(path) -> PlusConfig:
         source, target, text = node.get("From"), node.get("To"), node.get("Matrix")
         if source and target and text:
             definitions[(source, target)] = _to_metres(_matrix(text), source == image_frame)
+    _refuse_unsupported(recon)
     spacing = _numbers(recon, "OutputSpacing", 3)
     if spacing is None:
         raise ValueError(f"{path}: VolumeReconstruction has no OutputSpacing")

@@ -149,6 +149,10 @@ def test_frames_whose_transform_status_is_not_ok_are_skipped(tmp_path):
     assert config.reconstruction.shape == (4, 3, 3)
     matrices, valid = frame_transforms(sequence, config)
     np.testing.assert_array_equal(valid, [True, False])
+    assert sorted(sequence.transforms) == ["ProbeToTracker", "ReferenceToTracker"]
+    np.testing.assert_allclose(sequence.timestamps, [0.0, 0.1])
+    to_tracker, _ = frame_transforms(sequence, config, target="Tracker")
+    np.testing.assert_allclose(to_tracker[1][:3, 3], [0.0, 0.0, 1e-3])  # the 1 mm shift, in metres
     result = reconstruct(sequence.images, matrices, config.reconstruction, valid=valid)
     assert result.frames_used == 1
     np.testing.assert_array_equal(result.volume.data[:, :, 1], np.full((4, 3), 10))

@@ -20,6 +20,7 @@ from .metaimage import read_metaimage
 MM = 1e-3
 IMAGE_FRAME = "Image"  # PLUS's name of the pixel frame
 _FRAME_FIELD = re.compile(r"^Seq_Frame(\d+)_(.+)$")
+_TRANSFORM_NAME = re.compile(r"To(?=[A-Z])")
 
 
 @dataclass
@@ -246,7 +247,7 @@ def frame_transforms(sequence: TrackedSequence, config: PlusConfig,
         edges.setdefault(b, []).append((a, np.linalg.inv(matrices), ok))
 
     for name, matrices in sequence.transforms.items():
-        parts = name.split("To")
+        parts = _TRANSFORM_NAME.split(name)  # "ToolToTracker" → Tool, Tracker
         if len(parts) == 2 and parts[0] and parts[1]:
             add(parts[0], parts[1], matrices, sequence.transform_valid[name])
     for (a, b), matrix in config.coordinate_definitions.items():

@@ -140,13 +140,41 @@ def _speckle_tiles(seed: int, cell: float, lateral: float, axial: float) -> tupl
     return tiles[0], tiles[1]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _tile_value(tile, size, gx, gy, gz):
+    """Trilinear interpolation of a periodic complex tile of ``size``³ at grid coordinates."""
+    gx -= size * np.floor(gx / size)
+    gy -= size * np.floor(gy / size)
+    gz -= size * np.floor(gz / size)
+    ix, iy, iz = np.int64(gx), np.int64(gy), np.int64(gz)
+    wx, wy, wz = gx - ix, gy - iy, gz - iz
+    jx = ix + 1 if ix + 1 < size else 0
+    jy = iy + 1 if iy + 1 < size else 0
+    jz = iz + 1 if iz + 1 < size else 0
+    r00, r01 = (ix * size + iy) * size, (ix * size + jy) * size
+    r10, r11 = (jx * size + iy) * size, (jx * size + jy) * size
+    low = ((1.0 - wy) * ((1.0 - wz) * tile[r00 + iz] + wz * tile[r00 + jz])
+           + wy * ((1.0 - wz) * tile[r01 + iz] + wz * tile[r01 + jz]))
+    high = ((1.0 - wy) * ((1.0 - wz) * tile[r10 + iz] + wz * tile[r10 + jz])
+            + wy * ((1.0 - wz) * tile[r11 + iz] + wz * tile[r11 + jz]))
+    return (1.0 - wx) * low + wx * high
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _speckle(tile_a, tile_b, gx, gy, gz):
+    """Speckle intensity (mean ≈ 1, exponentially distributed) of the scatterer field."""
+    field = _tile_value(tile_a, 128, gx, gy, gz) + _tile_value(tile_b, 112, gx, gy, gz)
+    return field.real * field.real + field.imag * field.imag
+
+
 @numba.njit(cache=True, nogil=True)
 def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a, tile_b, inv_cell,
-           transmission, backscatter, pair_transmission, pair_reflection, region_count,
+           transmission, backscatter, pair_transmission, pair_reflection, region_count, cutoff,
            volume_echo, pairs, incident, hits):
     """Walk every beam through the region grid: two-way transmitted intensity, volume echo
     (backscatter × speckle), region pair at each sample and the samples where an interface
-    reflects. Returns the number of interface samples written to ``hits``."""
+    reflects; below ``cutoff`` nothing can show any more and the beam stops. Returns the number
+    of interface samples written to ``hits``."""
     nx, ny, nz = dims[0], dims[1], dims[2]
     lines, samples = volume_echo.shape
     count = 0
@@ -169,12 +197,8 @@ def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a
                 hits[count] = line * samples + sample
                 count += 1
             intensity *= pair_transmission[pair]
-            if intensity > 1e-30:
-                cx, cy, cz = (np.int64(np.floor(px * inv_cell)), np.int64(np.floor(py * inv_cell)),
-                              np.int64(np.floor(pz * inv_cell)))
-                field = (tile_a[(((cx & 127) * 128) + (cy & 127)) * 128 + (cz & 127)]
-                         + tile_b[(((cx % 112) * 112) + (cy % 112)) * 112 + (cz % 112)])
-                speckle = field.real * field.real + field.imag * field.imag
+            if intensity > cutoff:
+                speckle = _speckle(tile_a, tile_b, px * inv_cell, py * inv_cell, pz * inv_cell)
                 volume_echo[line, sample] = intensity * backscatter[region] * speckle
                 intensity *= transmission[region]
             else:
@@ -206,12 +230,25 @@ def _compress(volume_echo, impulses, pairs, pair_decay, tgc, scale, coupled, gre
 
 @numba.njit(cache=True, nogil=True)
 def _scan_convert(grey, pixels, taps, weights, image):
-    """Interpolate the beam grid to the image pixels that carry data."""
+    """Bilinear interpolation of the (sample, line) grid to the image pixels that carry data."""
+    lines = grey.shape[1]
+    flat = grey.ravel()
     for k in range(pixels.shape[0]):
-        value = 0.0
-        for tap in range(taps.shape[1]):
-            value += grey[taps[k, tap]] * weights[k, tap]
+        base = taps[k]
+        value = (flat[base] * weights[k, 0] + flat[base + 1] * weights[k, 1]
+                 + flat[base + lines] * weights[k, 2] + flat[base + lines + 1] * weights[k, 3])
         image[pixels[k]] = np.uint8(value + 0.5)
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan_convert_linear(grey, first_line, weight, image):
+    """Linear array: image row v is sample v, each column interpolates two neighbouring beams."""
+    rows, columns = image.shape
+    for v in range(rows):
+        for u in range(columns):
+            line = first_line[u]
+            value = grey[v, line] * (1.0 - weight[u]) + grey[v, line + 1] * weight[u]
+            image[v, u] = np.uint8(value + 0.5)
 
 
 class BModeSimulator:
@@ -259,9 +296,11 @@ class BModeSimulator:
         self._region_count = n
         ranges_cm = self.layout.ranges * 100.0
         self._tgc = 2.0 * config.tgc_attenuation * frequency_mhz * ranges_cm + config.gain
+        # An echo 10 dB below grey 0 at the deepest sample, even from a total reflection.
+        self._cutoff = 10.0 ** (-(self._tgc.max() + 10.0) / 10.0)
 
     def _build_scan_conversion(self) -> None:
-        """Bilinear weights from the (sample, line) grid to every image pixel that carries data."""
+        """Interpolation weights from the (sample, line) grid to every image pixel with data."""
         layout = self.layout
         lines, samples = len(layout.origins), len(layout.ranges)
         mask = layout.pixel_mask & (layout.pixel_sample <= samples - 1)
@@ -272,18 +311,18 @@ class BModeSimulator:
         wl = line - l0
         ws = sample - s0
         self._pixels = np.flatnonzero(mask)
-        base = s0 * lines + l0
-        taps = [base, base + 1, base + lines, base + lines + 1]
-        weights = [(1 - ws) * (1 - wl), (1 - ws) * wl, ws * (1 - wl), ws * wl]
-        if np.allclose(ws, 0.0):  # linear probe: rows are samples, only lateral taps matter
-            taps, weights = taps[:2], [1 - wl, wl]
-        self._taps = np.ascontiguousarray(np.stack(taps, axis=1))
-        self._weights = np.ascontiguousarray(np.stack(weights, axis=1))
+        self._taps = s0 * lines + l0
+        self._weights = np.ascontiguousarray(np.stack([(1 - ws) * (1 - wl), (1 - ws) * wl,
+                                                       ws * (1 - wl), ws * wl], axis=1))
+        # Linear array: rows coincide with samples, so one pair of beams serves a whole column.
+        self._separable = self.geometry.kind == "linear"
+        self._column_line = l0.reshape(-1, self.geometry.columns)[0] if self._separable else None
+        self._column_weight = wl.reshape(-1, self.geometry.columns)[0] if self._separable else None
 
     def render(self, probe_pose: np.ndarray) -> np.ndarray:
         """uint8 image (rows, columns) seen from ``probe_pose`` (probe in map)."""
         geometry, config, layout = self.geometry, self.config, self.layout
-        image = np.zeros(geometry.rows * geometry.columns, dtype=np.uint8)
+        image = np.zeros((geometry.rows, geometry.columns), dtype=np.uint8)
         rotation, translation = probe_pose[:3, :3], probe_pose[:3, 3]
         elements = layout.origins @ rotation.T + translation
         coupled = elements[:, 2] - layout.lift - self.phantom.surface_z <= config.coupling_gap
@@ -298,12 +337,16 @@ class BModeSimulator:
                            1.0 / self.volume.voxel_size, self._volume_dims, self._speckle[0], self._speckle[1],
                            1.0 / config.speckle_cell, self._transmission, self._backscatter,
                            self._pair_transmission, self._pair_reflection, self._region_count,
-                           volume_echo, pairs, incident, hits)
+                           self._cutoff, volume_echo, pairs, incident, hits)
             impulses = self._interface_echoes(elements, directions, pairs, incident, hits[:count])
             grey = np.empty((shape[1], shape[0]), dtype=np.float32)
-            _compress(volume_echo, impulses, pairs, self._pair_decay, self._tgc, 255.0 / config.dynamic_range, coupled, grey)
-            _scan_convert(grey.ravel(), self._pixels, self._taps, self._weights, image)
-        return image.reshape(geometry.rows, geometry.columns)
+            _compress(volume_echo, impulses, pairs, self._pair_decay, self._tgc,
+                      255.0 / config.dynamic_range, coupled, grey)
+            if self._separable:
+                _scan_convert_linear(grey, self._column_line, self._column_weight, image)
+            else:
+                _scan_convert(grey, self._pixels, self._taps, self._weights, image.ravel())
+        return image
 
     def _interface_echoes(self, elements, directions, pairs, incident, hits) -> np.ndarray:
         """Echo impulses where the region changes: incident intensity × impedance reflection ×

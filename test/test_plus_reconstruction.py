@@ -403,6 +403,8 @@ def test_cli_rejects_bad_arguments(tmp_path):
         main(["--plus-seq", "s.mha", "--out", str(tmp_path / "v.mha")])
     with pytest.raises(SystemExit):
         main(["--plus-seq", "s.mha", "--bag", "b.bag", "--out", str(tmp_path / "v.mha")])
+    assert main(["--plus-seq", str(tmp_path / "missing.mha"), "--plus-config", "c.xml",
+                 "--out", str(tmp_path / "v.mha")]) == 1  # reported, not a traceback
 
 
 def write_session_bag(path, rows: int, columns: int, count: int):

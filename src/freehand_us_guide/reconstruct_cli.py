@@ -21,7 +21,7 @@ from .image_analysis import ImageAnalyzer
 from .io.plus import frame_transforms, read_plus_config, read_plus_sequence
 from .io.volume_export import POINT_CLOUD_SUFFIXES, VOLUME_SUFFIXES, save_point_cloud, save_volume
 from .reconstruction import (COMPOUNDINGS, INTERPOLATIONS, ReconstructionConfig, VolumeCompounder,
-                             grid_from_frames, labelled_point_cloud, pixel_to_probe_matrix)
+                             grid_from_frames, labelled_point_cloud, pixel_to_probe_matrix, reconstruct)
 
 BAG_CHUNK_FRAMES = 256  # frames decoded from a bag at a time (bounds memory on long sessions)
 
@@ -103,16 +103,13 @@ def _run_plus(args) -> tuple:
     config = _apply_overrides(plus.reconstruction, args)
     matrices, valid = frame_transforms(sequence, plus)
     frames = sequence.images
-    rows, columns = frames.shape[1:]
-    grid = grid_from_frames(matrices[valid], rows, columns, config)
-    compounder = VolumeCompounder(grid, config, rows, columns, dtype=frames.dtype)
-    compounder.add(frames, matrices, valid)
+    result = reconstruct(frames, matrices, config, valid=valid)
     collector = None
     if args.points:
-        geometry = _plus_geometry(matrices[valid][0], rows, columns)
+        geometry = _plus_geometry(matrices[valid][0], *frames.shape[1:])
         collector = _PointCollector(geometry, args.point_thinning or min(config.spacing))
         collector.add(frames, matrices, valid)
-    return compounder.result(), collector, len(frames)
+    return result, collector, len(frames)
 
 
 def _transform_matrix(transform) -> np.ndarray:
@@ -135,9 +132,9 @@ def _as_transform_stamped(recorded):
     return message
 
 
-def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str):
-    """Stamps of the images on ``image_topic`` and the reference → probe pose at each
-    (4 × 4, metres; NaN where tf cannot answer), from the bag's /tf and /tf_static."""
+def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str) -> np.ndarray:
+    """The reference → probe pose at the stamp of each image on ``image_topic`` (n × 4 × 4,
+    metres; NaN where tf cannot answer), from the bag's /tf and /tf_static."""
     import rospy
     import tf2_ros
 
@@ -150,15 +147,14 @@ def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str
                 buffer.set_transform_static(transform, "bag")
             else:
                 buffer.set_transform(transform, "bag")
-    stamps, poses = [], []
+    poses = []
     for _, message, _ in bag.read_messages(topics=[image_topic]):
-        stamps.append(message.header.stamp)
         try:
             found = buffer.lookup_transform_core(reference_frame, probe_frame, message.header.stamp)
             poses.append(_transform_matrix(found.transform))
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException):
             poses.append(np.full((4, 4), np.nan))
-    return stamps, np.array(poses).reshape(-1, 4, 4)
+    return np.array(poses).reshape(-1, 4, 4)
 
 
 def _image_array(message, geometry: ImageGeometry) -> np.ndarray:
@@ -186,7 +182,7 @@ def _run_bag(args) -> tuple:
     config = _apply_overrides(ReconstructionConfig(), args)
     pixel_to_probe = pixel_to_probe_matrix(geometry)
     with rosbag.Bag(args.bag) as bag:
-        _, poses = read_bag_poses(bag, args.image_topic, reference_frame, probe_frame)
+        poses = read_bag_poses(bag, args.image_topic, reference_frame, probe_frame)
         if len(poses) == 0:
             raise SystemExit(f"reconstruct: no message on {args.image_topic} in {args.bag}")
         valid = np.all(np.isfinite(poses), axis=(1, 2))
@@ -220,8 +216,12 @@ def main(argv: list[str] | None = None) -> int:
         if path and not path.lower().endswith(allowed):
             raise SystemExit(f"reconstruct: {path} must end in one of {', '.join(allowed)}")
     began = time.perf_counter()
-    result, collector, frames = _run_plus(args) if args.plus_seq else _run_bag(args)
-    save_volume(args.out, result.volume)
+    try:
+        result, collector, frames = _run_plus(args) if args.plus_seq else _run_bag(args)
+        save_volume(args.out, result.volume)
+    except (ValueError, OSError) as error:
+        print(f"reconstruct: {error}", file=sys.stderr)
+        return 1
     grid = result.volume.grid
     print(f"reconstruct: {result.frames_used}/{frames} frames → {args.out}: "
           f"{' × '.join(map(str, grid.shape))} voxels of {' × '.join(f'{s * 1e3:g}' for s in grid.spacing)} mm, "

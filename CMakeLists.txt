@@ -58,7 +58,6 @@ install(DIRECTORY config launch meshes rviz DESTINATION ${CATKIN_PACKAGE_SHARE_D
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
 
 if(CATKIN_ENABLE_TESTING)
-  find_package(rostest REQUIRED)
   # Unit tests of the ROS-free core run under pytest; catkin_test_results counts its JUnit file.
   set(PYTEST_XML ${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/pytest-unit.xml)
   catkin_run_tests_target(pytest unit pytest-unit.xml

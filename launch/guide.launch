@@ -14,6 +14,7 @@
   <arg name="simulation_config" default="$(find freehand_us_guide)/config/simulation.yaml"
        doc="renderer and operator parameters (sim:=true)"/>
   <arg name="guide_config" default="$(find freehand_us_guide)/config/guide.yaml" doc="calculation_node parameters"/>
+  <arg name="estimator" default="true" doc="start the PCL scan-plane estimator for the blurred phase"/>
 
   <rosparam file="$(find freehand_us_guide)/config/probe.yaml" command="load" ns="probe"/>
   <node pkg="freehand_us_guide" type="probe_frames" name="probe_frames"/>
@@ -23,6 +24,14 @@
     <param name="roi/voxel_size" value="$(arg voxel_size)"/>
     <param name="node/results_dir" value="$(arg results_dir)"/>
     <remap from="us/image" to="$(arg image_topic)"/>
+  </node>
+
+  <node if="$(arg estimator)" pkg="freehand_us_guide" type="scan_plane_estimator_node" name="scan_plane_estimator"
+        output="screen">
+    <rosparam file="$(find freehand_us_guide)/config/scan_plane_estimator.yaml" command="load"/>
+    <remap from="inner_surface" to="/guide/inner_surface"/>
+    <remap from="skin_surface" to="/guide/skin_surface"/>
+    <remap from="estimate_scan_plane" to="/guide/estimate_scan_plane"/>
   </node>
 
   <group if="$(arg sim)">

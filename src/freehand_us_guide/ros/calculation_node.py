@@ -54,10 +54,11 @@ class CalculationNode:
         self.coverage_log: list[tuple[float, float]] = []
         self.results_written = False
         self.display = markers.GuideDisplay(self.frames)
+        self.blurred_before_refine: int | None = None
 
         # Transforms are validated before they reach the buffer, so a bad pose is counted by reason
         # (tf2 itself would only log and discard it).
-        self.tf = tf2_ros.Buffer(cache_time=rospy.Duration(30.0))
+        self.tf = tf2_ros.Buffer(cache_time=rospy.Duration(120.0))   # images may queue behind a plan
         rospy.Subscriber("/tf", TFMessage, self._on_tf, callback_args=False, queue_size=200)
         rospy.Subscriber("/tf_static", TFMessage, self._on_tf, callback_args=True, queue_size=200)
         self.status_pub = rospy.Publisher("guide/status", GuideStatus, queue_size=5)
@@ -185,6 +186,7 @@ class CalculationNode:
         if self.session.current is None:
             return
         rospy.loginfo(f"path {self.session.current.id} completed ({by})")
+        self.surface_pub.publish(points_to_cloud(self.map.inclusion_boundary(), self.frames.map, rospy.Time.now()))
         path = self.session.complete_current(by)
         if path is None and self.session.phase == Phase.BLURRED:
             path = self._start_blurred_phase()
@@ -194,8 +196,8 @@ class CalculationNode:
             self._finish()
 
     def _start_blurred_phase(self):
-        self.surface_pub.publish(points_to_cloud(self.map.inclusion_boundary(), self.frames.map, rospy.Time.now()))
         blurred = self.map.blurred_centers()
+        self.blurred_before_refine = len(blurred)
         if len(blurred) == 0:
             rospy.loginfo("no blurred voxels: nothing to re-aim at")
             return self.session.start_refine([], [])
@@ -224,7 +226,9 @@ class CalculationNode:
             json_path, png_path = write_summary(
                 self.config.node.results_dir, coverage_log=self.coverage_log, records=self.session.records,
                 drops=dict(self.drops), counts=counts, phase=self.session.phase.value,
-                extra={"voxel_size": self.map.voxel_size, "images_registered": self.images_registered})
+                extra={"voxel_size": self.map.voxel_size, "images_registered": self.images_registered,
+                       "blurred_before_refine": self.blurred_before_refine,
+                       "given_up_voxels": int(self.session.given_up.sum())})
             self.results_written = True
             rospy.loginfo(f"results written: {json_path}, {png_path}")
 
@@ -250,6 +254,8 @@ class CalculationNode:
         self.status_pub.publish(status)
 
     def _publish_markers(self) -> None:
+        if self.marker_pub.get_num_connections() == 0:
+            return                      # nobody watches: a headless session spends nothing on the display
         self.marker_pub.publish(self.display.markers(self.map, self.session, rospy.Time.now()))
 
 

@@ -70,8 +70,8 @@ class HoleFillingElement:
             raise ValueError(f"hole filling stdev {self.stdev} must be > 0 voxels")
         if not 0.0 <= self.min_known_ratio <= 1.0:
             raise ValueError(f"hole filling min_known_ratio {self.min_known_ratio} must be in [0, 1]")
-        if self.stick_length_limit < 3:
-            raise ValueError(f"stick_length_limit {self.stick_length_limit} must be ≥ 3 voxels")
+        if not 3 <= self.stick_length_limit <= 255:
+            raise ValueError(f"stick_length_limit {self.stick_length_limit} must be in [3, 255] voxels")
         if self.sticks_to_use < 1:
             raise ValueError(f"sticks_to_use {self.sticks_to_use} must be ≥ 1")
 
@@ -328,7 +328,31 @@ def _paste_linear(frames, matrices, valid, mask, out, acc, mode):
 
 
 @numba.njit(cache=True, nogil=True, parallel=True)
-def _fill_sticks(volume, acc, todo, out, done, directions, length_limit, sticks_to_use):
+def _hit_distances(acc, senses, limit, distances):
+    """distances[s, x, y, z]: steps from voxel (x, y, z) along sense s to the first voxel with
+    non-zero accumulation, or ``limit`` when there is none within limit − 1 steps (the walk stops
+    at the volume's edge, as PLUS's does). One sequential sweep per sense: each voxel reuses the
+    answer of its neighbour along the sense, so each axis runs against the sense's component."""
+    nx, ny, nz = acc.shape
+    for s in numba.prange(senses.shape[0]):
+        dx, dy, dz = senses[s, 0], senses[s, 1], senses[s, 2]
+        for a in range(nx):
+            x = nx - 1 - a if dx > 0 else a
+            for b in range(ny):
+                y = ny - 1 - b if dy > 0 else b
+                for c in range(nz):
+                    z = nz - 1 - c if dz > 0 else c
+                    xn, yn, zn = x + dx, y + dy, z + dz
+                    if xn < 0 or yn < 0 or zn < 0 or xn >= nx or yn >= ny or zn >= nz:
+                        distances[s, x, y, z] = limit
+                    elif acc[xn, yn, zn] != 0:
+                        distances[s, x, y, z] = 1
+                    else:
+                        distances[s, x, y, z] = min(distances[s, xn, yn, zn] + 1, limit)
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _fill_sticks(volume, todo, out, done, distances, directions, length_limit, sticks_to_use):
     nx, ny, nz = volume.shape
     count = directions.shape[0]
     for x in numba.prange(nx):
@@ -340,31 +364,17 @@ def _fill_sticks(volume, acc, todo, out, done, directions, length_limit, sticks_
                     continue
                 for s in range(count):
                     weights[s] = 0.0
+                    # PLUS walks forward at most length_limit − 1 voxels, then backward at most
+                    # length_limit − 1 − forward: the stick, hole included, fits the limit.
+                    forward = np.int64(distances[s, x, y, z])
+                    if forward >= length_limit:
+                        continue
+                    reverse = np.int64(distances[s + count, x, y, z])
+                    if reverse > length_limit - 1 - forward:
+                        continue
                     dx, dy, dz = directions[s, 0], directions[s, 1], directions[s, 2]
-                    forward = 0
-                    forward_value = 0.0
-                    for step in range(1, length_limit):
-                        xs, ys, zs = x + step * dx, y + step * dy, z + step * dz
-                        if xs < 0 or ys < 0 or zs < 0 or xs >= nx or ys >= ny or zs >= nz:
-                            break
-                        if acc[xs, ys, zs] != 0:
-                            forward = step
-                            forward_value = volume[xs, ys, zs]
-                            break
-                    if forward == 0:
-                        continue
-                    reverse = 0
-                    reverse_value = 0.0
-                    for step in range(1, length_limit - forward):
-                        xs, ys, zs = x - step * dx, y - step * dy, z - step * dz
-                        if xs < 0 or ys < 0 or zs < 0 or xs >= nx or ys >= ny or zs >= nz:
-                            break
-                        if acc[xs, ys, zs] != 0:
-                            reverse = step
-                            reverse_value = volume[xs, ys, zs]
-                            break
-                    if reverse == 0:
-                        continue
+                    forward_value = volume[x + forward * dx, y + forward * dy, z + forward * dz]
+                    reverse_value = volume[x - reverse * dx, y - reverse * dy, z - reverse * dz]
                     total = forward + reverse + 1.0
                     weight_forward = (reverse + 1.0) / total
                     # PLUS stores each stick's value in the voxel type (truncation).
@@ -471,7 +481,10 @@ def fill_holes(data: np.ndarray, accumulation: np.ndarray,
                elements: tuple[HoleFillingElement, ...]) -> tuple[np.ndarray, int]:
     """PLUS's vtkPlusFillHolesInVolume: each voxel with zero accumulation gets the value of the
     first element that succeeds, computed from the unfilled volume; the rest become 0.
-    Returns the filled copy and the number of voxels filled."""
+    Returns the filled copy and the number of voxels filled.
+
+    STICK first tabulates, for each of its 26 walking senses, the distance from every voxel to the
+    next hit voxel (26 bytes per voxel), which makes each stick an O(1) look-up instead of a walk."""
     out = data.copy()
     holes = accumulation == 0
     out[holes] = 0
@@ -480,7 +493,10 @@ def fill_holes(data: np.ndarray, accumulation: np.ndarray,
         element.validate()
         todo = holes & ~done
         if element.kind == "stick":
-            _fill_sticks(data, accumulation, todo, out, done, STICK_DIRECTIONS,
+            distances = np.empty((2 * len(STICK_DIRECTIONS),) + data.shape, dtype=np.uint8)
+            _hit_distances(accumulation, np.concatenate([STICK_DIRECTIONS, -STICK_DIRECTIONS]),
+                           element.stick_length_limit, distances)
+            _fill_sticks(data, todo, out, done, distances, STICK_DIRECTIONS,
                          element.stick_length_limit, element.sticks_to_use)
         elif element.kind == "nearest_neighbor":
             _fill_nearest(data, accumulation, todo, out, done, (element.size - 1) // 2,

@@ -37,6 +37,7 @@ class RendererConfig:
     resolution_cell: float = 3.0e-4     # m, axial length of scatterers summed into one echo sample
     specular_exponent: float = 16.0     # specular lobe cos^n of the incidence angle
     coupling_gap: float = 1.0e-3        # m, an element further above the skin receives nothing
+    image_speed_of_sound: float = 1540.0  # m/s the scanner assumes to convert echo time to depth
     speckle_cell: float = 2.0e-4        # m, cell of the scatterer field in the map frame
     speckle_lateral: float = 4.0e-4     # m, correlation length of the scatterer field along map x, y
     speckle_axial: float = 2.0e-4       # m, correlation length along map z
@@ -51,6 +52,7 @@ class RendererConfig:
                   ("resolution_cell", 1e-5 <= self.resolution_cell <= 1e-2, "[1e-5, 1e-2] m"),
                   ("specular_exponent", 1.0 <= self.specular_exponent <= 1000.0, "[1, 1000]"),
                   ("coupling_gap", 0.0 <= self.coupling_gap <= 0.01, "[0, 0.01] m"),
+                  ("image_speed_of_sound", 1000.0 <= self.image_speed_of_sound <= 2000.0, "[1000, 2000] m/s"),
                   ("speckle_cell", 2e-5 <= self.speckle_cell <= 2e-3, "[2e-5, 2e-3] m"),
                   ("speckle_lateral", 0.0 <= self.speckle_lateral <= 5e-3, "[0, 5e-3] m"),
                   ("speckle_axial", 0.0 <= self.speckle_axial <= 5e-3, "[0, 5e-3] m")]
@@ -76,7 +78,7 @@ class ScanLineLayout:
 
     origins: np.ndarray      # (L, 3) element position on the face
     directions: np.ndarray   # (L, 3) unit beam directions
-    ranges: np.ndarray       # (S,) distance of each sample from the face along the beam, m
+    ranges: np.ndarray       # (S,) depth of each sample along the beam at the image speed of sound, m
     lift: np.ndarray         # (L,) element height above the face centre (curved face), m
     pixel_line: np.ndarray   # (rows, columns) fractional beam index of each pixel
     pixel_sample: np.ndarray  # (rows, columns) fractional sample index of each pixel
@@ -168,13 +170,15 @@ def _speckle(tile_a, tile_b, gx, gy, gz):
 
 
 @numba.njit(cache=True, nogil=True)
-def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a, tile_b, inv_cell,
+def _march(elements, directions, advance, volume, origin, inv_voxel, dims, tile_a, tile_b, inv_cell,
            transmission, backscatter, pair_transmission, pair_reflection, region_count, cutoff,
-           volume_echo, pairs, incident, hits):
-    """Walk every beam through the region grid: two-way transmitted intensity, volume echo
-    (backscatter × speckle), region pair at each sample and the samples where an interface
-    reflects; below ``cutoff`` nothing can show any more and the beam stops. Returns the number
-    of interface samples written to ``hits``."""
+           volume_echo, pairs, incident, hits, hit_ranges):
+    """Walk every beam through the region grid, one echo sample (a fixed time step) at a time:
+    the beam advances ``advance[region]`` metres per sample (faster in faster materials), and
+    each sample records the two-way transmitted intensity, the volume echo (backscatter ×
+    speckle) and the region pair. Interface samples go to ``hits`` with the distance of the
+    surface from the face in ``hit_ranges``; below ``cutoff`` nothing can show any more and
+    the beam stops. Returns the number of interface samples."""
     nx, ny, nz = dims[0], dims[1], dims[2]
     lines, samples = volume_echo.shape
     count = 0
@@ -183,8 +187,8 @@ def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a
         dx, dy, dz = directions[line, 0], directions[line, 1], directions[line, 2]
         intensity = 1.0
         previous = -1
+        r = 0.0
         for sample in range(samples):
-            r = ranges[sample]
             px, py, pz = ex + r * dx, ey + r * dy, ez + r * dz
             fx = min(max((px - origin[0]) * inv_voxel, 0.0), nx - 1.0)
             fy = min(max((py - origin[1]) * inv_voxel, 0.0), ny - 1.0)
@@ -195,6 +199,7 @@ def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a
             incident[line, sample] = intensity
             if pair_reflection[pair] > 0.0:
                 hits[count] = line * samples + sample
+                hit_ranges[count] = r - 0.5 * advance[previous]
                 count += 1
             intensity *= pair_transmission[pair]
             if intensity > cutoff:
@@ -205,6 +210,7 @@ def _march(elements, directions, ranges, volume, origin, inv_voxel, dims, tile_a
                 intensity = 0.0
                 volume_echo[line, sample] = 0.0
             previous = region
+            r += advance[region]
     return count
 
 
@@ -276,10 +282,13 @@ class BModeSimulator:
         materials = [phantom.materials[m] for m in phantom.region_materials]
         n = len(materials)
         frequency_mhz = config.frequency * 1e-6
-        step_cm = self._step * 100.0
+        # The scanner converts echo time to depth at image_speed_of_sound; in a material of
+        # another speed one sample spans more or less tissue (speed-of-sound artefact).
+        self._advance = np.array([self._step * m.speed_of_sound / config.image_speed_of_sound
+                                  for m in materials])
         # Two-way intensity transmission through one sample of each region.
-        self._transmission = np.array([10.0 ** (-2.0 * m.attenuation * frequency_mhz * step_cm / 10.0)
-                                       for m in materials])
+        self._transmission = 10.0 ** (-2.0 * np.array([m.attenuation for m in materials])
+                                      * frequency_mhz * self._advance * 100.0 / 10.0)
         self._backscatter = np.array([m.backscatter * config.resolution_cell for m in materials])
         impedance = np.array([m.impedance for m in materials])
         label = phantom.region_materials
@@ -333,12 +342,14 @@ class BModeSimulator:
             pairs = np.empty(shape, dtype=np.int32)
             incident = np.empty(shape)
             hits = np.empty(shape[0] * shape[1], dtype=np.int64)
-            count = _march(elements, directions, layout.ranges, self._volume_flat, self.volume.origin,
+            hit_ranges = np.empty(shape[0] * shape[1])
+            count = _march(elements, directions, self._advance, self._volume_flat, self.volume.origin,
                            1.0 / self.volume.voxel_size, self._volume_dims, self._speckle[0], self._speckle[1],
                            1.0 / config.speckle_cell, self._transmission, self._backscatter,
                            self._pair_transmission, self._pair_reflection, self._region_count,
-                           self._cutoff, volume_echo, pairs, incident, hits)
-            impulses = self._interface_echoes(elements, directions, pairs, incident, hits[:count])
+                           self._cutoff, volume_echo, pairs, incident, hits, hit_ranges)
+            impulses = self._interface_echoes(elements, directions, pairs, incident, hits[:count],
+                                              hit_ranges[:count])
             grey = np.empty((shape[1], shape[0]), dtype=np.float32)
             _compress(volume_echo, impulses, pairs, self._pair_decay, self._tgc,
                       255.0 / config.dynamic_range, coupled, grey)
@@ -348,17 +359,16 @@ class BModeSimulator:
                 _scan_convert(grey, self._pixels, self._taps, self._weights, image.ravel())
         return image
 
-    def _interface_echoes(self, elements, directions, pairs, incident, hits) -> np.ndarray:
+    def _interface_echoes(self, elements, directions, pairs, incident, hits, hit_ranges) -> np.ndarray:
         """Echo impulses where the region changes: incident intensity × impedance reflection ×
         (specular lobe cos^n θ + diffuse cos θ), θ the incidence angle on the owning shape."""
         impulses = np.zeros(pairs.shape)
         if hits.size == 0:
             return impulses
         samples = pairs.shape[1]
-        line, sample = np.divmod(hits, samples)
+        line = hits // samples
         beam = directions[line]
-        # The surface lies between the sample and the one before it.
-        surface_points = elements[line] + (self.layout.ranges[sample] - 0.5 * self._step)[:, None] * beam
+        surface_points = elements[line] + hit_ranges[:, None] * beam
         pair = pairs.ravel()[hits]
         owner = self._pair_owner[pair]
         cosine = np.empty(hits.size)

@@ -69,6 +69,12 @@ def _unit(vectors: np.ndarray) -> np.ndarray:
     return vectors / np.maximum(norm, 1e-12)
 
 
+def _in_frame(points, center: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Points in a shape's own frame (one matrix product over all points, whatever their shape)."""
+    points = np.asarray(points, dtype=float)
+    return ((points.reshape(-1, 3) - center) @ rotation).reshape(points.shape)
+
+
 class Shape:
     """Closed solid: inside test, outward surface normal, approximate signed distance, bounds."""
 
@@ -98,7 +104,7 @@ class Box(Shape):
         self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
 
     def _local(self, points):
-        return (np.asarray(points, dtype=float) - self.center) @ self.rotation
+        return _in_frame(points, self.center, self.rotation)
 
     def signed_distance(self, points):
         return np.max(np.abs(self._local(points)) - self.half, axis=-1)
@@ -128,7 +134,7 @@ class Ellipsoid(Shape):
         self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
 
     def _local(self, points):
-        return (np.asarray(points, dtype=float) - self.center) @ self.rotation
+        return _in_frame(points, self.center, self.rotation)
 
     def signed_distance(self, points):
         scaled = np.linalg.norm(self._local(points) / self.radii, axis=-1)
@@ -157,7 +163,7 @@ class Cylinder(Shape):
 
     def _parts(self, points):
         relative = np.asarray(points, dtype=float) - self.start
-        along = relative @ self.axis
+        along = (relative.reshape(-1, 3) @ self.axis).reshape(relative.shape[:-1])
         radial = relative - along[..., None] * self.axis
         return along, radial
 

@@ -590,6 +590,8 @@ def labelled_point_cloud(labels: np.ndarray, pixel_to_reference: np.ndarray,
     matrices = np.asarray(pixel_to_reference, dtype=float)
     if labels.ndim != 3 or matrices.shape != (len(labels), 4, 4):
         raise ValueError(f"labels {labels.shape} and pixel_to_reference {matrices.shape} do not match")
+    if labels.size and not 0 <= int(labels.min()) <= int(labels.max()) <= 255:
+        raise ValueError("labels must be voxel_state values in [0, 255]")
     valid = np.ones(len(labels), dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
     keep_mask = np.ones(labels.shape[1:], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     wanted = np.asarray(keep, dtype=labels.dtype)

@@ -6,6 +6,18 @@ import numpy as np
 from .scan_path import rotation_angle
 
 
+def views_along_normal(voxels: np.ndarray, inner_normals: np.ndarray, skin_points: np.ndarray,
+                       max_angle: float) -> np.ndarray:
+    """Which answers look at the voxel within ``max_angle`` of its surface normal.
+
+    The estimator's eq. 4.9 fallback returns the best skin point even when the normal points away
+    from the skin; such a view is as oblique as the one that left the voxel blurred.
+    """
+    beam = np.asarray(skin_points, dtype=float) - np.asarray(voxels, dtype=float)
+    cos = np.einsum("ij,ij->i", beam, inner_normals) / (np.linalg.norm(beam, axis=1) + 1e-12)
+    return cos >= np.cos(max_angle)
+
+
 def group_poses(poses: np.ndarray, max_groups: int, position_tolerance: float = 0.01,
                 angle_tolerance: float = np.radians(15.0)) -> tuple[list[np.ndarray], list[int]]:
     """Greedy grouping: repeatedly take the pose that is close to the most others.

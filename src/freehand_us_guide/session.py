@@ -31,6 +31,7 @@ class SessionConfig:
     auto_complete: bool = True           # detect path completion from the tracked pose
     max_refine_paths: int = 3            # REFINE paths in the blurred phase
     refine_tilt: float = math.radians(10.0)  # REFINE paths rock the probe this much about the pose
+    refine_max_angle: float = math.radians(30.0)  # REFINE views at most this far off the surface normal
     max_attempts: int = 2                # paths that predicted a voxel visible before it stops attracting
     completion: CompletionConfig = field(default_factory=CompletionConfig)
 
@@ -40,6 +41,7 @@ class SessionConfig:
         check_range("max_refine_paths", self.max_refine_paths, 0, 100)
         check_range("refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
         check_range("max_attempts", self.max_attempts, 1, 255)
+        check_range("refine_max_angle", self.refine_max_angle, 0.0, math.pi / 2)
         check_range("completion/position_tolerance", self.completion.position_tolerance, 1e-4, 0.1)
         check_range("completion/angle_tolerance", self.completion.angle_tolerance, 1e-3, math.pi)
         check_range("completion/required_fraction", self.completion.required_fraction, 0.0, 1.0)

@@ -213,7 +213,11 @@ class CalculationNode:
             rospy.logwarn(f"blurred phase skipped: the scan_plane_estimator service '{service}' is not available "
                           f"({error}); start scan_plane_estimator_node to re-aim at {len(blurred)} blurred voxels")
             return self.session.start_refine([], [])
-        poses = [pose_to_matrix(p) for p, ok in zip(response.probe_pose, response.valid) if ok]
+        valid = np.array(response.valid, dtype=bool)
+        normals = np.array([[v.x, v.y, v.z] for v in response.inner_normal]).reshape(-1, 3)
+        skin = np.array([[p.x, p.y, p.z] for p in response.skin_point]).reshape(-1, 3)
+        valid &= refine.views_along_normal(chosen, normals, skin, self.session.config.refine_max_angle)
+        poses = [pose_to_matrix(p) for p, ok in zip(response.probe_pose, valid) if ok]
         groups, counts = refine.group_poses(np.array(poses).reshape(-1, 4, 4), self.session.config.max_refine_paths)
         rospy.loginfo(f"blurred phase: {len(poses)} of {len(chosen)} blurred voxels have a scan plane; "
                       f"{len(groups)} REFINE paths")

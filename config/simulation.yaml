@@ -13,6 +13,7 @@ renderer:                      # freehand_us_guide.simulation.RendererConfig
   resolution_cell: 3.0e-4      # m, axial scatterer length summed into one echo sample
   specular_exponent: 16.0      # specular lobe cos^n(incidence angle)
   coupling_gap: 1.0e-3         # m, elements further above the skin receive nothing
+  image_speed_of_sound: 1540.0 # m/s the scanner assumes to turn echo time into depth
   speckle_cell: 2.0e-4         # m, scatterer field cell (fixed in the map frame)
   speckle_lateral: 4.0e-4      # m, scatterer correlation length along map x, y
   speckle_axial: 2.0e-4        # m, along map z

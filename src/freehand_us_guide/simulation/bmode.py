@@ -148,8 +148,9 @@ def _tile_value(tile, size, gx, gy, gz):
     gx -= size * np.floor(gx / size)
     gy -= size * np.floor(gy / size)
     gz -= size * np.floor(gz / size)
-    ix, iy, iz = np.int64(gx), np.int64(gy), np.int64(gz)
-    wx, wy, wz = gx - ix, gy - iy, gz - iz
+    # Rounding can land exactly on ``size`` just below zero: wrap it.
+    ix, iy, iz = np.int64(gx) % size, np.int64(gy) % size, np.int64(gz) % size
+    wx, wy, wz = gx - np.floor(gx), gy - np.floor(gy), gz - np.floor(gz)
     jx = ix + 1 if ix + 1 < size else 0
     jy = iy + 1 if iy + 1 < size else 0
     jz = iz + 1 if iz + 1 < size else 0
@@ -330,6 +331,10 @@ class BModeSimulator:
 
     def render(self, probe_pose: np.ndarray) -> np.ndarray:
         """uint8 image (rows, columns) seen from ``probe_pose`` (probe in map)."""
+        probe_pose = np.asarray(probe_pose, dtype=float)
+        if probe_pose.shape != (4, 4) or not np.all(np.isfinite(probe_pose)) \
+                or np.abs(probe_pose[:3, 3]).max() > 1e3:
+            raise ValueError("probe_pose must be a finite 4×4 transform within 1 km of the map origin")
         geometry, config, layout = self.geometry, self.config, self.layout
         image = np.zeros((geometry.rows, geometry.columns), dtype=np.uint8)
         rotation, translation = probe_pose[:3, :3], probe_pose[:3, 3]

@@ -31,7 +31,9 @@ def small_spec(**overrides):
 
 
 def name_at(phantom, point):
-    return phantom.materials[int(phantom.material_at(np.array(point, dtype=float)))].name
+    label = int(phantom.material_at(np.array(point, dtype=float)))
+    assert phantom.material_label(phantom.materials[label].name) == label
+    return phantom.materials[label].name
 
 
 def test_thesis_materials_sit_where_the_layout_puts_them(phantom):

@@ -135,7 +135,8 @@ def _speckle_tiles(seed: int, cell: float, lateral: float, axial: float) -> tupl
         k = np.fft.fftfreq(size)
         sigma = np.array([lateral, lateral, axial]) / cell
         transfer = [np.exp(-2.0 * (np.pi * k * s) ** 2) for s in sigma]
-        spectrum = np.fft.fftn(field) * transfer[0][:, None, None] * transfer[1][None, :, None] * transfer[2][None, None, :]
+        spectrum = (np.fft.fftn(field) * transfer[0][:, None, None] * transfer[1][None, :, None]
+                    * transfer[2][None, None, :])
         field = np.fft.ifftn(spectrum)
         field /= np.sqrt(np.mean(np.abs(field) ** 2) * 2.0)
         tiles.append(np.ascontiguousarray(field.astype(np.complex64)).ravel())

@@ -168,6 +168,8 @@ class SimulatedOperator:
     def follow(self, path: ScanPath, t: float) -> None:
         """Start ``path`` at time ``t``: after the reaction lag, move from where the hand is meant
         to be now to the first pose, then through all poses in order."""
+        if len(path.poses) == 0:
+            raise ValueError(f"scan path {path.id} has no poses to follow")
         self._elapsed(t)
         c = self.config
         position, quaternion, lift = self._planned(t)

@@ -271,7 +271,8 @@ class Phantom:
         for material_name, properties in spec["materials"].items():
             unknown = set(properties) - allowed
             if unknown:
-                raise ValueError(f"material {material_name!r}: unknown keys {sorted(unknown)}, allowed {sorted(allowed)}")
+                raise ValueError(f"material {material_name!r}: unknown keys {sorted(unknown)}, "
+                                 f"allowed {sorted(allowed)}")
             materials.append(Material(name=material_name, **properties))
         shapes = [(entry.get("name", f"shape{i}"), shape_from_dict(entry), entry["material"])
                   for i, entry in enumerate(spec.get("shapes", []))]
@@ -280,10 +281,8 @@ class Phantom:
                    above=spec.get("above", "air"), speckle_seed=spec.get("speckle_seed", 0),
                    name=spec.get("name", "phantom"))
 
-    def material(self, name: str) -> Material:
-        return next(m for m in self.materials if m.name == name)
-
     def material_label(self, name: str) -> int:
+        """Label of a material by name, to compare with ``material_at``."""
         return next(i for i, m in enumerate(self.materials) if m.name == name)
 
     def region_at(self, points: np.ndarray) -> np.ndarray:

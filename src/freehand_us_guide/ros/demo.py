@@ -57,10 +57,24 @@ def main(argv: list[str] | None = None) -> int:
                         process.kill()
 
 
+def _wait_for_master(timeout: float) -> bool:
+    import rosgraph
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if rosgraph.is_master_online():
+            return True
+        time.sleep(0.2)
+    return False
+
+
 def _watch(args, launch: subprocess.Popen) -> int:
     import rospy
     from freehand_us_guide.msg import GuideStatus
 
+    if not _wait_for_master(30.0):
+        print("demo: the ROS master did not start within 30 s", file=sys.stderr)
+        return 1
     rospy.init_node("demo", anonymous=True, disable_signals=True)
     latest: list[GuideStatus] = []
     rospy.Subscriber("/guide/status", GuideStatus, lambda m: latest.append(m), queue_size=5)

@@ -143,7 +143,7 @@ def _speckle_tiles(seed: int, cell: float, lateral: float, axial: float) -> tupl
     return tiles[0], tiles[1]
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _tile_value(tile, size, gx, gy, gz):
     """Trilinear interpolation of a periodic complex tile of ``size``³ at grid coordinates."""
     gx -= size * np.floor(gx / size)
@@ -164,7 +164,7 @@ def _tile_value(tile, size, gx, gy, gz):
     return (1.0 - wx) * low + wx * high
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def _speckle(tile_a, tile_b, gx, gy, gz):
     """Speckle intensity (mean ≈ 1, exponentially distributed) of the scatterer field."""
     field = _tile_value(tile_a, 128, gx, gy, gz) + _tile_value(tile_b, 112, gx, gy, gz)

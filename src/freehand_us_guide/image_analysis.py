@@ -1,8 +1,9 @@
 """Per-pixel classification of a B-mode image into voxel states (thesis §4.2, §5.1.5).
 
-- obstacle: scanning a column from the top, a bright shallow run (Fig. 4-5, area A) followed
-  by a dark run (area B). The pixels below the bright run are its acoustic *shadow*: they are
-  not evidence of anything and must not mark voxels known.
+- obstacle: scanning a column from the top, a bright shallow echo (Fig. 4-5, area A) followed,
+  after at most its ring-down, by a dark run (area B). Area A (the echo and its ring-down) is
+  the obstacle; everything below it is its acoustic *shadow*: no evidence of anything, so it
+  must not mark voxels known.
 - inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis).
 - background: everything else that carries data.
 - blurred (see docs/image_analysis.md): observed but unreliable, either because the local
@@ -25,9 +26,10 @@ from .validation import check_range
 class AnalysisConfig:
     inclusion_threshold: int = 60       # 5×5 max above this is inclusion (thesis §5.1.5)
     inclusion_window: int = 5           # pixels
-    obstacle_intensity: int = 200       # area A: at least this bright
-    obstacle_min_thickness: float = 4.0e-4  # m, thinner bright runs are speckle or specular lines
-    obstacle_max_depth: float = 0.05    # m, the bright run must start this shallow
+    obstacle_intensity: int = 150       # area A starts at the first pixel this bright
+    obstacle_min_thickness: float = 4.0e-4  # m, thinner areas A are speckle or specular lines
+    obstacle_max_thickness: float = 0.008   # m, area B must begin this close below A's start
+    obstacle_max_depth: float = 0.05    # m, area A must start this shallow
     shadow_intensity: float = 12.0      # area B: mean intensity at most this
     shadow_length: float = 0.005        # m of dark signal required below the bright run
     weak_signal: float = 6.0            # local mean below this (outside shadows) is blurred
@@ -40,6 +42,7 @@ class AnalysisConfig:
         check_range("inclusion_window", self.inclusion_window, 1, 31)
         check_range("obstacle_intensity", self.obstacle_intensity, 1, 255)
         check_range("obstacle_min_thickness", self.obstacle_min_thickness, 0.0, 0.02)
+        check_range("obstacle_max_thickness", self.obstacle_max_thickness, self.obstacle_min_thickness, 0.05)
         check_range("obstacle_max_depth", self.obstacle_max_depth, 0.0, 0.5)
         check_range("shadow_intensity", self.shadow_intensity, 0.0, 255.0)
         check_range("shadow_length", self.shadow_length, 1e-4, 0.1)
@@ -93,34 +96,59 @@ class ImageAnalyzer:
         return FrameLabels(states=states, blurred=blurred, shadow=shadow)
 
     def _obstacles(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Fig. 4-5 column rule: first bright run (A) then dark run (B); returns (shadow, obstacle)."""
+        """Fig. 4-5 column rule; returns (shadow, obstacle) masks.
+
+        Area A starts at a column's first pixel of at least ``obstacle_intensity`` (no deeper
+        than ``obstacle_max_depth``); area B is the first run of ``shadow_length`` whose mean is
+        at most ``shadow_intensity`` and that starts, on a pixel darker than
+        ``obstacle_intensity``, between ``obstacle_min_thickness`` and ``obstacle_max_thickness``
+        below A's start. A real reflector rings down over a few millimetres before its shadow,
+        so B need not follow A's brightest pixels directly.
+        """
         cfg, geo = self.config, self.geometry
         rows = geo.rows
-        bright = image >= cfg.obstacle_intensity
-        has_bright = bright.any(axis=0)
-        start = np.argmax(bright, axis=0)
-        after_start = (self._rows > start) & ~bright
-        end = np.where(after_start.any(axis=0), np.argmax(after_start, axis=0), rows)
-        thick = (end - start) * geo.spacing_v >= cfg.obstacle_min_thickness
-        shallow = start * geo.spacing_v <= cfg.obstacle_max_depth
-        length = max(1, int(round(cfg.shadow_length / geo.spacing_v)))
-        cumulative = np.vstack([np.zeros((1, geo.columns)), np.cumsum(image, axis=0, dtype=np.float64)])
-        stop = np.minimum(end + length, rows)
-        columns = np.arange(geo.columns)
-        dark_mean = (cumulative[stop, columns] - cumulative[end, columns]) / np.maximum(stop - end, 1)
-        full_length = stop - end == length
-        is_obstacle = has_bright & thick & shallow & full_length & (dark_mean <= cfg.shadow_intensity)
-        obstacle = is_obstacle & (self._rows >= start) & (self._rows < end)
-        shadow = is_obstacle & (self._rows >= end)
+        length = min(rows, max(1, int(round(cfg.shadow_length / geo.spacing_v))))
+        max_start_row = min(rows - 1, int(cfg.obstacle_max_depth / geo.spacing_v))
+        bright = image[:max_start_row + 1] >= cfg.obstacle_intensity
+        shadow = np.zeros(image.shape, dtype=bool)
+        obstacle = np.zeros(image.shape, dtype=bool)
+        columns = np.flatnonzero(bright.any(axis=0))
+        if columns.size == 0:
+            return shadow, obstacle
+        column_image = image[:, columns]
+        start = np.argmax(bright[:, columns], axis=0)
+        cumulative = np.zeros((rows + 1, columns.size), dtype=np.int32)
+        np.cumsum(column_image, axis=0, dtype=np.int32, out=cumulative[1:])
+        # dark[r]: the run of `length` rows from r has a mean of at most shadow_intensity.
+        dark = cumulative[length:] - cumulative[:-length] <= cfg.shadow_intensity * length
+        dark &= column_image[:dark.shape[0]] < cfg.obstacle_intensity   # B starts below A's bright pixels
+        first = max(1, int(np.ceil(cfg.obstacle_min_thickness / geo.spacing_v - 1e-9)))
+        last = int(cfg.obstacle_max_thickness / geo.spacing_v)
+        offset = self._rows[:dark.shape[0]] - start[None, :]
+        dark &= (offset >= first) & (offset <= last)
+        found = dark.any(axis=0)
+        top = np.where(found, start, rows)
+        bottom = np.where(found, np.argmax(dark, axis=0), rows)
+        obstacle[:, columns] = (self._rows >= top) & (self._rows < bottom)
+        shadow[:, columns] = self._rows >= bottom
         return shadow, obstacle
 
     def _grazing_boundary(self, inclusion: np.ndarray) -> np.ndarray:
-        """Inclusion boundary pixels whose in-plane normal is more than grazing_angle off the beam."""
-        mask = inclusion.astype(np.float32)
-        smooth = cv2.GaussianBlur(mask, (5, 5), 1.0)
-        grad_u = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
-        grad_v = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
+        """Inclusion boundary pixels whose in-plane normal is more than grazing_angle off the beam.
+
+        The normal is the gradient of the smoothed inclusion mask; it is evaluated only within
+        the 3-pixel reach of the 5×5 Gaussian and 3×3 Sobel kernels from a non-inclusion pixel.
+        """
+        mask = inclusion.view(np.uint8)
+        near = cv2.erode(mask, np.ones((7, 7), np.uint8), borderType=cv2.BORDER_REPLICATE) == 0
+        v, u = np.nonzero(inclusion & near)
+        result = np.zeros_like(inclusion)
+        if v.size == 0:
+            return result
+        smooth = cv2.GaussianBlur(mask.astype(np.float32), (5, 5), 1.0)
+        grad_u = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)[v, u]
+        grad_v = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)[v, u]
         magnitude = np.hypot(grad_u, grad_v)
-        boundary = (magnitude > 0.2) & inclusion
-        cos_incidence = np.abs(grad_u * self._beam_u + grad_v * self._beam_v) / (magnitude + 1e-12)
-        return boundary & (cos_incidence < np.cos(self.config.grazing_angle))
+        cos_incidence = np.abs(grad_u * self._beam_u[v, u] + grad_v * self._beam_v[v, u]) / (magnitude + 1e-12)
+        result[v, u] = (magnitude > 0.2) & (cos_incidence < np.cos(self.config.grazing_angle))
+        return result

@@ -1,19 +1,32 @@
 """Next-best-scan planner (thesis Chapter 4): candidate poses on the skin, scored by marching
 image columns through the voxel map, searched coarse to fine, then grown into the better of a
-linear and a fan sweep."""
+linear and a fan sweep.
+
+Candidates are upright (thesis §4.3.1: θ = φ = 0), so every image column is a vertical voxel
+column. One pass over the map gives each column's eq. 3.1 gain; a candidate's score is then
+the sum of the column gains under its image line, and the coarse layers of Algorithm 3 are that
+gain map averaged over 2×2 and 4×4 columns (the map at 2× and 4× the voxel length, as the
+columns see it). A linear sweep is a row of upright poses, so its new voxels also follow from
+the column pass; only the tilted poses of a fan sweep are marched through the 3D map. See
+docs/planner.md.
+"""
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import voxel_state
 from .geometry import ImageGeometry, upright_probe_pose
 from .scan_path import PathKind, ScanPath
-from .scoring import blocked_after_obstacle, cell_weights, ray_gain
+from .scoring import STATE_COUNT, cell_weights, column_gains, weight_table
 from .validation import check_range
 from .voxel_map import VoxelMap
+
+_OBSTACLE = int(voxel_state.OBSTACLE)
 
 
 @dataclass(frozen=True)
@@ -22,7 +35,7 @@ class PlannerConfig:
     workspace_size: float = 0.1            # m, side of that square (thesis §5.1.3)
     yaw_step: float = math.radians(6.0)    # candidate in-plane rotations over [0, π)
     layers: tuple = (4, 2, 1)              # voxel length factors, coarsest first (Algorithm 3)
-    keep: tuple = (48, 12)                 # candidates kept after each coarser layer (n_i)
+    keep: tuple = (256, 128)               # cells kept after each coarser layer (n_i), at most
     unknown_score: float = 1.0             # eq. 3.1
     priority_score: float = 2.0            # an unknown voxel inside a priority region
     obstacle_score: float = -100.0         # eq. 3.1: a column that meets an obstacle
@@ -50,6 +63,55 @@ class PlannerConfig:
         check_range("initial_overlap", self.initial_overlap, 0.0, 0.9)
 
 
+class Surface:
+    """The skin z = f(x, y) in map that candidate poses touch (thesis §4.3.1).
+
+    ``heights[i, j]`` is the skin height at x = origin[0] + i·spacing, y = origin[1] + j·spacing;
+    heights between nodes are bilinear, beyond the grid the nearest edge holds. A 1×1 grid is a
+    flat skin. Voxels whose centre lies above the skin are air: never worth scanning.
+    """
+
+    def __init__(self, heights, origin: tuple = (0.0, 0.0), spacing: float = 1.0):
+        self.heights = np.atleast_2d(np.asarray(heights, dtype=float))
+        self.origin = (float(origin[0]), float(origin[1]))
+        self.spacing = float(spacing)
+        if self.heights.ndim != 2 or not np.isfinite(self.heights).all():
+            raise ValueError("parameter 'surface/heights' must be a finite 2D grid of heights (m)")
+        check_range("surface/spacing", self.spacing, 1e-5, 10.0)
+
+    @classmethod
+    def flat(cls, height: float) -> "Surface":
+        return cls([[height]])
+
+    def height(self, x, y) -> np.ndarray:
+        """Skin height at map (x, y), metres."""
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        nx, ny = self.heights.shape
+        if nx == 1 and ny == 1:
+            return np.full(np.broadcast(x, y).shape, self.heights[0, 0])
+        fx = np.clip((x - self.origin[0]) / self.spacing, 0.0, nx - 1.0)
+        fy = np.clip((y - self.origin[1]) / self.spacing, 0.0, ny - 1.0)
+        i = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
+        j = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
+        i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
+        wx, wy = fx - i, fy - j
+        h = self.heights
+        return ((1 - wx) * (1 - wy) * h[i, j] + wx * (1 - wy) * h[i1, j]
+                + (1 - wx) * wy * h[i, j1] + wx * wy * h[i1, j1])
+
+    def tissue_top(self, voxel_map: VoxelMap) -> np.ndarray:
+        """Per voxel column (nx, ny): the highest layer iz whose centre is not above the skin
+        at the column centre (−1: the whole column is air)."""
+        cx, cy, _ = voxel_map.axis_centers()
+        skin = self.height(cx[:, None], cy[None, :])
+        top = np.floor((skin - voxel_map.origin[2]) / voxel_map.voxel_size - 0.5 + 1e-9).astype(np.int64)
+        return np.clip(top, -1, voxel_map.shape[2] - 1)
+
+    def above(self, voxel_map: VoxelMap) -> np.ndarray:
+        """Voxels of the map above the skin (bool, map shape)."""
+        return np.arange(voxel_map.shape[2])[None, None, :] > self.tissue_top(voxel_map)[:, :, None]
+
+
 @dataclass(frozen=True)
 class Candidate:
     x: float
@@ -59,171 +121,292 @@ class Candidate:
 
 
 class _Layer:
-    """The map seen at ``factor`` times the voxel length: one gain per vertical column."""
+    """The column gains seen at ``factor`` times the voxel length (a layer of Algorithm 3).
 
-    def __init__(self, voxel_map: VoxelMap, weights: np.ndarray, obstacle: np.ndarray,
-                 factor: int, depth_voxels: int, obstacle_score: float):
+    Entry [p, q] is the best gain of the factor×factor fine columns [p, p + factor) ×
+    [q, q + factor), so a line sampled on it bounds the score of every candidate in the cell of
+    factor×factor candidate columns it starts from (factor 1: the fine gains themselves).
+    Stored with a margin of zeros (columns beyond the map) of ``pad`` on every side.
+    """
+
+    def __init__(self, fine_gain: np.ndarray, factor: int, pad: int):
+        padded = np.pad(fine_gain, pad)
+        for axis in (0, 1):
+            window = padded.copy()
+            for shift in range(1, factor):
+                np.maximum(window[:-shift] if axis == 0 else window[:, :-shift],
+                           padded[shift:] if axis == 0 else padded[:, shift:],
+                           out=window[:-shift] if axis == 0 else window[:, :-shift])
+            padded = window
         self.factor = factor
-        self.length = voxel_map.voxel_size * factor
-        self.origin = voxel_map.origin[:2]
-        top = obstacle.shape[2]
-        weights = weights[:, :, top - depth_voxels:]
-        obstacle = obstacle[:, :, top - depth_voxels:]
-        if factor > 1:
-            weights, obstacle = _pool(weights, factor, np.sum) / factor ** 2, _pool(obstacle, factor, np.any)
-        self.gain = ray_gain(weights[:, :, ::-1], obstacle[:, :, ::-1], obstacle_score)   # marching down
+        self.pad = pad
+        self.padded = np.ascontiguousarray(padded)
 
-    def score(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-        """Sum of column gains under the image line of each upright candidate."""
-        px = x[:, None] + offsets[None, :] * np.cos(yaw)[:, None]
-        py = y[:, None] + offsets[None, :] * np.sin(yaw)[:, None]
-        ix = np.floor((px - self.origin[0]) / self.length).astype(np.int64)
-        iy = np.floor((py - self.origin[1]) / self.length).astype(np.int64)
-        inside = (ix >= 0) & (ix < self.gain.shape[0]) & (iy >= 0) & (iy < self.gain.shape[1])
-        gains = np.where(inside, self.gain[np.where(inside, ix, 0), np.where(inside, iy, 0)], 0.0)
-        return self.factor * gains.sum(axis=1)
+    @property
+    def gain(self) -> np.ndarray:
+        """(nx, ny) per map column."""
+        return self.padded[self.pad:-self.pad, self.pad:-self.pad]
+
+    def line_sums(self, i: np.ndarray, j: np.ndarray, yaw_index: np.ndarray, lines: np.ndarray) -> np.ndarray:
+        """Sum over each candidate's image line: the columns (i, j) + lines[yaw_index]."""
+        out = np.empty(len(i))
+        _line_sums(self.padded, self.pad, i, j, yaw_index, lines, out)
+        return out
 
 
-def _pool(volume: np.ndarray, factor: int, reduce) -> np.ndarray:
-    pad = [(0, (-n) % factor) for n in volume.shape]
-    volume = np.pad(volume, pad)
-    nx, ny, nz = (n // factor for n in volume.shape)
-    return reduce(volume.reshape(nx, factor, ny, factor, nz, factor), axis=(1, 3, 5))
+class _MapView:
+    """What one decision needs from the map, each part computed once: the column pass (for
+    candidates and linear sweeps) and the skin and weights for 3D marching (fan sweeps)."""
+
+    def __init__(self, planner: "Planner", voxel_map: VoxelMap):
+        cfg = planner.config
+        self._planner = planner
+        self.map = voxel_map
+        self.top = planner.surface_of(voxel_map).tissue_top(voxel_map)
+        self.table = weight_table(cfg.unknown_score, cfg.priority_score)
+        self.priority = voxel_map.priority.view(np.uint8)
+        self._depth_layers = int(planner.geometry.depth // voxel_map.voxel_size) + 1
+        self._obstacle_score = float(cfg.obstacle_score)
+        self._layers: dict[int, _Layer] = {}
+
+    @functools.cached_property
+    def columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """(gain, visible) of every vertical column from the skin down to the image depth."""
+        bottom = np.maximum(self.top - self._depth_layers + 1, 0)
+        return column_gains(self.map.state, self.priority, self.top, bottom, self.table, self._obstacle_score)
+
+    def layer(self, factor: int, pad: int) -> _Layer:
+        if factor not in self._layers:
+            self._layers[factor] = _Layer(self.columns[0], factor, pad)
+        return self._layers[factor]
+
+    def march(self, poses: np.ndarray, order: np.ndarray, offsets: np.ndarray, depths: np.ndarray,
+              found: np.ndarray) -> tuple[np.ndarray, int]:
+        """New-voxel gain of each pose, visiting poses in ``order`` and counting each voxel once."""
+        seen = self._planner.scratch(self.map.size)
+        return _march_poses(np.ascontiguousarray(poses, dtype=float), order, offsets, depths, self.map.state,
+                            self.priority, self.top, self.table, self.map.origin, 1.0 / self.map.voxel_size,
+                            seen, found)
 
 
 class Planner:
     def __init__(self, geometry: ImageGeometry, config: PlannerConfig = PlannerConfig(),
-                 skin_height: float | None = None):
+                 skin_height: float | None = None, surface: Surface | None = None):
+        """``surface`` is the skin the probe touches; without it the skin is flat at
+        ``skin_height``, or at the top of the map when that is None too."""
         config.validate()
         self.geometry = geometry
         self.config = config
         self.skin_height = skin_height
+        self.surface = surface
         self.yaws = np.arange(0.0, math.pi - 1e-9, config.yaw_step)
+        self._seen = np.zeros(0, dtype=np.bool_)
+
+    def scratch(self, size: int) -> np.ndarray:
+        """A cleared bool array of ``size`` for marking seen voxels, reused across decisions
+        (clearing it is cheaper than the page faults of a fresh one)."""
+        if self._seen.size != size:
+            self._seen = np.zeros(size, dtype=np.bool_)
+        else:
+            self._seen.fill(False)
+        return self._seen
+
+    def surface_of(self, voxel_map: VoxelMap) -> Surface:
+        if self.surface is not None:
+            return self.surface
+        return Surface.flat(voxel_map.top_z if self.skin_height is None else self.skin_height)
 
     # --- scoring -----------------------------------------------------------------------------
     def voxel_weights(self, voxel_map: VoxelMap) -> np.ndarray:
-        return cell_weights(voxel_map.state, voxel_map.priority, self.config.unknown_score,
-                            self.config.priority_score)
+        """Eq. 3.1 weight of every voxel; voxels above the skin are worth nothing."""
+        weights = cell_weights(voxel_map.state, voxel_map.priority, self.config.unknown_score,
+                               self.config.priority_score)
+        weights[self.surface_of(voxel_map).above(voxel_map)] = 0.0
+        return weights
 
     def layers(self, voxel_map: VoxelMap) -> list[_Layer]:
-        weights = self.voxel_weights(voxel_map)
-        obstacle = voxel_map.state == voxel_state.OBSTACLE
-        depth_voxels = min(voxel_map.shape[2], int(self.geometry.depth // voxel_map.voxel_size) + 1)
-        return [_Layer(voxel_map, weights, obstacle, f, depth_voxels, self.config.obstacle_score)
-                for f in self.config.layers]
+        """The layers of Algorithm 3 for this map, coarsest first."""
+        view = _MapView(self, voxel_map)
+        pad = self._pad(voxel_map.voxel_size)
+        return [view.layer(f, pad) for f in self.config.layers]
 
     def _offsets(self, length: float) -> np.ndarray:
         half = self.geometry.width / 2.0
         count = int(half // length)
         return np.arange(-count, count + 1) * length
 
-    def _score(self, layer: _Layer, x, y, yaw, previous: np.ndarray | None) -> np.ndarray:
-        score = layer.score(x, y, yaw, self._offsets(layer.length))
-        if previous is not None:
-            score -= self.config.continuity_weight * np.hypot(x - previous[0], y - previous[1])
-        return score
+    def image_lines(self, voxel_size: float) -> np.ndarray:
+        """(yaws, samples, 2) column offsets of an upright image's line from its centre column:
+        one sample per voxel length of image width, rounded to the nearest column."""
+        steps = self._offsets(voxel_size) / voxel_size
+        direction = np.stack([np.cos(self.yaws), np.sin(self.yaws)], axis=-1)
+        return np.floor(0.5 + steps[None, :, None] * direction[:, None, :] + 1e-9).astype(np.int64)
 
-    def _grid(self, step: float) -> tuple[np.ndarray, np.ndarray]:
-        cx, cy = self.config.workspace_center
-        half = self.config.workspace_size / 2.0
-        count = int(round(half / step))
-        axis = np.arange(-count, count + 1) * step
-        gx, gy = np.meshgrid(cx + axis, cy + axis, indexing="ij")
-        return gx.ravel(), gy.ravel()
+    def _pad(self, voxel_size: float) -> int:
+        return int(self.geometry.width / 2.0 // voxel_size) + 1 + self.config.layers[0]
 
-    def _in_workspace(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        cx, cy = self.config.workspace_center
-        half = self.config.workspace_size / 2.0 + 1e-9
-        return (np.abs(x - cx) <= half) & (np.abs(y - cy) <= half)
+    def _candidate_columns(self, voxel_map: VoxelMap) -> tuple[np.ndarray, np.ndarray]:
+        """Map columns whose centres lie in the workspace, along x and along y: the candidate
+        positions (thesis §4.3.1: an even sampling of x, y)."""
+        cfg = self.config
+        centres = voxel_map.axis_centers()[:2]
+        half = cfg.workspace_size / 2.0 + 1e-9
+        return tuple(np.flatnonzero(np.abs(c - cfg.workspace_center[a]) <= half)
+                     for a, c in enumerate(centres))
+
+    def _continuity(self, voxel_map: VoxelMap, previous: np.ndarray | None, i_lo: np.ndarray, i_hi: np.ndarray,
+                    j_lo: np.ndarray, j_hi: np.ndarray) -> np.ndarray:
+        """Continuity term at its best over the candidate columns [i_lo, i_hi] × [j_lo, j_hi]."""
+        if previous is None or self.config.continuity_weight == 0.0:
+            return np.zeros(len(i_lo))
+        length = voxel_map.voxel_size
+        (x0, y0) = voxel_map.origin[:2] + 0.5 * length
+        dx = np.maximum(0.0, np.maximum(x0 + i_lo * length - previous[0], previous[0] - x0 - i_hi * length))
+        dy = np.maximum(0.0, np.maximum(y0 + j_lo * length - previous[1], previous[1] - y0 - j_hi * length))
+        return -self.config.continuity_weight * np.hypot(dx, dy)
 
     # --- search --------------------------------------------------------------------------------
     def best_candidate(self, voxel_map: VoxelMap, previous: np.ndarray | None = None,
-                       multi_resolution: bool = True) -> Candidate:
-        """Algorithm 3: score all candidates on the coarsest layer, keep the top n_i, refine.
+                       multi_resolution: bool = True, view: _MapView | None = None) -> Candidate:
+        """Algorithm 3: score candidates on the coarsest layer, keep the top n_i, refine.
 
-        ``previous`` is the (x, y) of the last anchor for the continuity term. With
-        ``multi_resolution`` False every fine candidate is scored at full resolution.
+        The candidates are the map columns in the workspace × all yaws. A coarse candidate is a
+        cell of factor×factor columns with one yaw, scored on its layer: an upper bound of every
+        candidate in the cell. The exact score of the centre of each kept cell is a lower bound of
+        the best; cells whose bound is not above it cannot win and are dropped too, so the search
+        is exact unless more than n_i cells stay in play. ``previous`` is the (x, y) of the last
+        anchor for the continuity term; with ``multi_resolution`` False every candidate is scored
+        at full resolution (the exhaustive reference).
         """
-        layers = self.layers(voxel_map)
-        if not multi_resolution:
-            layers = layers[-1:]
-        voxel = voxel_map.voxel_size
-        gx, gy = self._grid(layers[0].length)
-        x, y = np.repeat(gx, len(self.yaws)), np.repeat(gy, len(self.yaws))
-        yaw_index = np.tile(np.arange(len(self.yaws)), len(gx))
-        for depth, layer in enumerate(layers[:-1]):
-            score = self._score(layer, x, y, self.yaws[yaw_index], previous)
-            top = np.argsort(score)[::-1][: self.config.keep[depth]]
-            step = layers[depth + 1].length
-            shifts = np.array([(dx, dy) for dx in (-step, 0.0, step) for dy in (-step, 0.0, step)])
-            x = (x[top, None] + shifts[None, :, 0]).ravel()
-            y = (y[top, None] + shifts[None, :, 1]).ravel()
-            yaw_index = np.repeat(yaw_index[top], len(shifts))
-            keys = np.stack([np.round(x / voxel), np.round(y / voxel), yaw_index], axis=1)
-            _, unique = np.unique(keys, axis=0, return_index=True)
-            keep = unique[self._in_workspace(x[unique], y[unique])]
-            x, y, yaw_index = x[keep], y[keep], yaw_index[keep]
-        score = self._score(layers[-1], x, y, self.yaws[yaw_index], previous)
-        best = int(np.argmax(score))
-        return Candidate(float(x[best]), float(y[best]), float(self.yaws[yaw_index[best]]), float(score[best]))
+        view = view or _MapView(self, voxel_map)
+        cfg = self.config
+        pad = self._pad(voxel_map.voxel_size)
+        lines = self.image_lines(voxel_map.voxel_size)
+        fine = view.layer(1, pad)
+        columns_x, columns_y = self._candidate_columns(voxel_map)
+        if columns_x.size == 0 or columns_y.size == 0:
+            raise ValueError("parameter 'workspace_size' leaves no map column to place the probe on")
+        x_last, y_last = columns_x[-1], columns_y[-1]
+        yaw_count = len(self.yaws)
+
+        def exact(i, j, k):
+            return fine.line_sums(i, j, k, lines) + self._continuity(voxel_map, previous, i, i, j, j)
+
+        factors = cfg.layers if multi_resolution else (1,)
+        i, j = (a.ravel() for a in np.meshgrid(columns_x[::factors[0]], columns_y[::factors[0]], indexing="ij"))
+        i, j = np.repeat(i, yaw_count), np.repeat(j, yaw_count)
+        k = np.tile(np.arange(yaw_count), len(i) // yaw_count)
+        best_score, best = -np.inf, (0, 0, 0)
+        for depth, factor in enumerate(factors[:-1]):
+            if len(i) == 0:
+                break
+            i_hi, j_hi = np.minimum(i + factor - 1, x_last), np.minimum(j + factor - 1, y_last)
+            bound = view.layer(factor, pad).line_sums(i, j, k, lines) + self._continuity(
+                voxel_map, previous, i, i_hi, j, j_hi)
+            keep = min(cfg.keep[depth], len(bound))
+            top = np.argpartition(-bound, keep - 1)[:keep]
+            centre_i, centre_j = (i[top] + i_hi[top]) // 2, (j[top] + j_hi[top]) // 2
+            score = exact(centre_i, centre_j, k[top])
+            if score.max() > best_score:
+                index = int(np.argmax(score))
+                best_score, best = float(score[index]), (centre_i[index], centre_j[index], k[top][index])
+            top = top[bound[top] > best_score]
+            step = factors[depth + 1]
+            sub = np.arange(0, factor, step)
+            di, dj = (a.ravel() for a in np.meshgrid(sub, sub, indexing="ij"))
+            i = (i[top, None] + di[None, :]).ravel()
+            j = (j[top, None] + dj[None, :]).ravel()
+            k = np.repeat(k[top], di.size)
+            inside = (i <= x_last) & (j <= y_last)
+            i, j, k = i[inside], j[inside], k[inside]
+        if len(i):
+            score = exact(i, j, k)
+            index = int(np.argmax(score))
+            if score[index] > best_score:
+                best_score, best = float(score[index]), (i[index], j[index], k[index])
+        centres = voxel_map.axis_centers()
+        return Candidate(float(centres[0][best[0]]), float(centres[1][best[1]]), float(self.yaws[best[2]]),
+                         best_score)
 
     # --- sweeps --------------------------------------------------------------------------------
-    def surface_pose(self, x: float, y: float, yaw: float, voxel_map: VoxelMap, tilt: float = 0.0):
-        z = voxel_map.top_z if self.skin_height is None else self.skin_height
+    def surface_pose(self, x: float, y: float, yaw: float, voxel_map: VoxelMap, tilt: float = 0.0) -> np.ndarray:
+        z = float(self.surface_of(voxel_map).height(x, y))
         return upright_probe_pose(x, y, z, yaw, tilt)
 
-    def visible_voxels(self, voxel_map: VoxelMap, probe_pose: np.ndarray) -> np.ndarray:
-        """Flat indices of the voxels an image at this pose would observe (up to obstacles)."""
-        half_voxel = 0.5 * voxel_map.voxel_size     # samples at half a voxel hit every voxel crossed
-        offsets = self._offsets(half_voxel)
-        depths = np.arange(0.0, self.geometry.depth, half_voxel)
-        rotation, origin = probe_pose[:3, :3], probe_pose[:3, 3]
-        points = (origin + offsets[:, None, None] * rotation[:, 0]
-                  - depths[None, :, None] * rotation[:, 2])
-        flat, inside = voxel_map.index_of(points)
-        obstacle = inside & (voxel_map.state.reshape(-1)[flat] == voxel_state.OBSTACLE)
-        return np.unique(flat[inside & ~blocked_after_obstacle(obstacle)])
+    def _beam_samples(self, voxel_map: VoxelMap) -> tuple[np.ndarray, np.ndarray]:
+        """Lateral offsets and depths of the samples of a predicted image: half a voxel apart,
+        so every voxel a column crosses is hit."""
+        half_voxel = 0.5 * voxel_map.voxel_size
+        return self._offsets(half_voxel), np.arange(0.0, self.geometry.depth, half_voxel)
 
-    def step_gains(self, voxel_map: VoxelMap, poses: np.ndarray, anchor_index: int) -> np.ndarray:
+    def visible_voxels(self, voxel_map: VoxelMap, probe_pose: np.ndarray) -> np.ndarray:
+        """Sorted flat indices of the voxels an image at this pose would observe (up to obstacles)."""
+        offsets, depths = self._beam_samples(voxel_map)
+        found = np.empty(offsets.size * depths.size, dtype=np.int64)
+        _, count = _MapView(self, voxel_map).march(probe_pose[None], np.zeros(1, np.int64), offsets, depths, found)
+        return np.sort(found[:count])
+
+    @staticmethod
+    def _outward(count: int, anchor_index: int) -> np.ndarray:
+        """Pose order from the anchor outward, so the steps nearest the anchor own shared voxels."""
+        return np.array(sorted(range(count), key=lambda i: (abs(i - anchor_index), i)), dtype=np.int64)
+
+    def step_gains(self, voxel_map: VoxelMap, poses: np.ndarray, anchor_index: int,
+                   view: _MapView | None = None) -> np.ndarray:
         """New-voxel gain of each pose of a sweep, counting every voxel once, from the anchor outward."""
-        weights = self.voxel_weights(voxel_map).reshape(-1)
-        seen = np.zeros(voxel_map.size, dtype=bool)
-        order = sorted(range(len(poses)), key=lambda i: (abs(i - anchor_index), i))
-        gains = np.zeros(len(poses))
-        for i in order:
-            flat = self.visible_voxels(voxel_map, poses[i])
-            new = flat[~seen[flat]]
-            seen[new] = True
-            gains[i] = weights[new].sum()
+        view = view or _MapView(self, voxel_map)
+        offsets, depths = self._beam_samples(voxel_map)
+        gains, _ = view.march(poses, self._outward(len(poses), anchor_index), offsets, depths,
+                              np.empty(0, dtype=np.int64))
         return gains
 
-    def sweep(self, voxel_map: VoxelMap, anchor: Candidate, kind: PathKind) -> tuple[np.ndarray, float]:
+    def _linear_step_gains(self, view: _MapView, xy: np.ndarray, yaw: float, anchor_index: int) -> np.ndarray:
+        """step_gains for a row of upright poses, from the column pass: an upright image sees
+        whole columns, so the sweep's new voxels are the new columns under its image lines."""
+        voxel_map = view.map
+        offsets, _ = self._beam_samples(voxel_map)
+        seen = np.zeros(voxel_map.shape[:2], dtype=np.bool_)
+        return _column_sweep(view.columns[1], voxel_map.origin[0], voxel_map.origin[1], 1.0 / voxel_map.voxel_size,
+                             np.ascontiguousarray(xy), math.cos(yaw), math.sin(yaw), offsets,
+                             self._outward(len(xy), anchor_index), seen)
+
+    def sweep(self, voxel_map: VoxelMap, anchor: Candidate, kind: PathKind,
+              view: _MapView | None = None) -> tuple[np.ndarray, float]:
         """Poses of a trimmed linear or fan sweep around the anchor, and their total gain."""
         cfg = self.config
+        view = view or _MapView(self, voxel_map)
         steps = np.arange(-cfg.sweep_steps, cfg.sweep_steps + 1)
         if kind == PathKind.LINEAR:
             elevation = np.array([-math.sin(anchor.yaw), math.cos(anchor.yaw)])
             xy = np.array([anchor.x, anchor.y]) + steps[:, None] * voxel_map.voxel_size * elevation
             keep = self._in_workspace(xy[:, 0], xy[:, 1])
+            anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
+            gains = self._linear_step_gains(view, xy[keep], anchor.yaw, anchor_index)
             poses = [self.surface_pose(px, py, anchor.yaw, voxel_map) for px, py in xy[keep]]
         else:
             tilts = steps * cfg.fan_step
             keep = np.abs(tilts) <= cfg.max_tilt + 1e-9
+            anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
             poses = [self.surface_pose(anchor.x, anchor.y, anchor.yaw, voxel_map, t) for t in tilts[keep]]
+            gains = self.step_gains(voxel_map, np.asarray(poses), anchor_index, view)
         poses = np.asarray(poses)
-        anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
-        gains = self.step_gains(voxel_map, poses, anchor_index)
         useful = np.flatnonzero(gains > 0.0)
         if useful.size == 0:
             return poses[anchor_index:anchor_index + 1], 0.0
         first, last = min(useful[0], anchor_index), max(useful[-1], anchor_index)
         return poses[first:last + 1], float(gains.sum())
 
+    def _in_workspace(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        cx, cy = self.config.workspace_center
+        half = self.config.workspace_size / 2.0 + 1e-9
+        return (np.abs(x - cx) <= half) & (np.abs(y - cy) <= half)
+
     def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None = None,
                   multi_resolution: bool = True) -> ScanPath | None:
         """The next sweep to suggest, or None when no sweep gains at least min_gain voxels."""
-        best = self.best_candidate(voxel_map, previous, multi_resolution)
-        options = {kind: self.sweep(voxel_map, best, kind) for kind in (PathKind.LINEAR, PathKind.FAN)}
+        view = _MapView(self, voxel_map)
+        best = self.best_candidate(voxel_map, previous, multi_resolution, view)
+        options = {kind: self.sweep(voxel_map, best, kind, view) for kind in (PathKind.LINEAR, PathKind.FAN)}
         kind = max(options, key=lambda k: options[k][1])
         poses, gain = options[kind]
         if gain < self.config.min_gain:
@@ -235,14 +418,16 @@ class Planner:
     def initial_scan(self, voxel_map: VoxelMap, path_id: int = 0) -> ScanPath:
         """Parallel linear sweeps along map y that together cover the region of interest."""
         cfg = self.config
-        cx, cy = cfg.workspace_center
+        cx = cfg.workspace_center[0]
         half = cfg.workspace_size / 2.0
         roi_half_x = voxel_map.shape[0] * voxel_map.voxel_size / 2.0
         lane = self.geometry.width * (1.0 - cfg.initial_overlap)
         lanes = max(1, math.ceil(2.0 * roi_half_x / lane))
         xs = cx + (np.arange(lanes) - (lanes - 1) / 2.0) * lane
         xs = np.clip(xs, cx - half, cx + half)
-        ys = np.arange(cy - half, cy + half + 1e-9, voxel_map.voxel_size)
+        # One image per voxel row, through the row centres: a plane on a voxel boundary would
+        # leave it to rounding which of the two rows it marks.
+        ys = voxel_map.axis_centers()[1][self._candidate_columns(voxel_map)[1]]
         poses = []
         for lane_index, x in enumerate(xs):
             for y in (ys if lane_index % 2 == 0 else ys[::-1]):
@@ -252,6 +437,79 @@ class Planner:
                         expected_gain=float(voxel_map.size),
                         description=f"initial scan: {lanes} linear sweeps of "
                                     f"{cfg.workspace_size * 1000:.0f} mm along +y/−y")
+
+
+@numba.njit(cache=True, nogil=True)
+def _line_sums(padded, pad, i, j, yaw_index, lines, out):
+    """out[c]: sum of padded[pad + (i, j)[c] + lines[yaw_index[c], s]] over the samples s."""
+    for c in range(i.size):
+        total = 0.0
+        line = lines[yaw_index[c]]
+        for s in range(line.shape[0]):
+            total += padded[pad + i[c] + line[s, 0], pad + j[c] + line[s, 1]]
+        out[c] = total
+
+
+@numba.njit(cache=True, nogil=True)
+def _column_sweep(visible, origin_x, origin_y, inv_voxel, xy, cos_yaw, sin_yaw, offsets, order, seen):
+    """Per upright pose (centre xy[p], image line along (cos, sin)): the visible weight of the
+    columns under its line not yet seen by the poses before it in ``order``."""
+    nx, ny = visible.shape
+    gains = np.zeros(xy.shape[0])
+    for p in order:
+        total = 0.0
+        for k in range(offsets.size):
+            ix = int(math.floor((xy[p, 0] + offsets[k] * cos_yaw - origin_x) * inv_voxel))
+            iy = int(math.floor((xy[p, 1] + offsets[k] * sin_yaw - origin_y) * inv_voxel))
+            if 0 <= ix < nx and 0 <= iy < ny and not seen[ix, iy]:
+                seen[ix, iy] = True
+                total += visible[ix, iy]
+        gains[p] = total
+    return gains
+
+
+@numba.njit(cache=True, nogil=True)
+def _march_poses(poses, order, offsets, depths, state, priority, top, table, origin, inv_voxel, seen, found):
+    """March the image columns of each pose (probe x = lateral, −z = beam) through the map in
+    ``order``; a column stops after its first obstacle voxel (seen, worth nothing). Returns the
+    new weight per pose and how many new voxels were written to ``found`` (when it has room)."""
+    nx, ny, nz = state.shape
+    gains = np.zeros(poses.shape[0])
+    count = 0
+    for p in order:
+        pose = poses[p]
+        total = 0.0
+        for a in range(offsets.size):
+            sx = pose[0, 3] + offsets[a] * pose[0, 0] - origin[0]
+            sy = pose[1, 3] + offsets[a] * pose[1, 0] - origin[1]
+            sz = pose[2, 3] + offsets[a] * pose[2, 0] - origin[2]
+            entered = False
+            last = -1
+            for b in range(depths.size):
+                ix = int(math.floor((sx - depths[b] * pose[0, 2]) * inv_voxel))
+                iy = int(math.floor((sy - depths[b] * pose[1, 2]) * inv_voxel))
+                iz = int(math.floor((sz - depths[b] * pose[2, 2]) * inv_voxel))
+                if ix < 0 or ix >= nx or iy < 0 or iy >= ny or iz < 0 or iz >= nz:
+                    if entered:
+                        break
+                    continue
+                entered = True
+                flat = (ix * ny + iy) * nz + iz
+                if flat == last:
+                    continue
+                last = flat
+                value = state[ix, iy, iz]
+                if not seen[flat]:
+                    seen[flat] = True
+                    if count < found.size:
+                        found[count] = flat
+                        count += 1
+                    if value != _OBSTACLE and iz <= top[ix, iy]:
+                        total += table[value + STATE_COUNT * priority[ix, iy, iz]]
+                if value == _OBSTACLE:
+                    break
+        gains[p] = total
+    return gains, count
 
 
 def describe(kind: PathKind, poses: np.ndarray) -> str:

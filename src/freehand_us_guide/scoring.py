@@ -1,10 +1,19 @@
 """The scoring rules of the next-best-view search (thesis eq. 3.1), shared by the 3D planner and
-the 2D studies: what a cell is worth, and what a ray that marches through cells gains."""
+the 2D studies: what a cell is worth, and what a ray that marches through cells gains.
+
+``cell_weights``, ``blocked_after_obstacle`` and ``ray_gain`` define the rules on arrays;
+``weight_table`` and ``column_gains`` are the same rules in the form the planner's compiled
+kernels use (a lookup table, and one fused pass down every vertical voxel column).
+"""
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from . import voxel_state
+
+_OBSTACLE = int(voxel_state.OBSTACLE)
+STATE_COUNT = len(voxel_state.NAMES)
 
 
 def cell_weights(state: np.ndarray, priority: np.ndarray | None, unknown_score: float,
@@ -33,3 +42,37 @@ def ray_gain(weights: np.ndarray, obstacle: np.ndarray, obstacle_score: float) -
     plus ``obstacle_score`` (−100) for a ray that meets one; marching stops there."""
     stopped = np.logical_or.accumulate(obstacle, axis=-1)
     return np.where(stopped, 0.0, weights).sum(axis=-1) + obstacle_score * stopped[..., -1]
+
+
+def weight_table(unknown_score: float, priority_score: float) -> np.ndarray:
+    """``cell_weights`` of every (state, priority) pair, indexed ``state + STATE_COUNT * priority``."""
+    states = np.tile(np.arange(STATE_COUNT, dtype=np.uint8), 2)
+    priority = np.repeat([False, True], STATE_COUNT)
+    return cell_weights(states, priority, unknown_score, priority_score)
+
+
+@numba.njit(cache=True, nogil=True)
+def column_gains(state, priority, top, bottom, table, obstacle_score):
+    """``ray_gain`` of every vertical column ``state[ix, iy, :]`` marched downward from layer
+    ``top[ix, iy]`` to layer ``bottom[ix, iy]`` (both included; iz = 0 is the bottom; a column
+    with top < bottom is empty), with weights from ``weight_table``.
+
+    Returns (gain, visible): gain includes ``obstacle_score`` for a column that meets an
+    obstacle; visible is the weight of the cells the column sees before it (its new voxels).
+    """
+    nx, ny = state.shape[0], state.shape[1]
+    gain = np.zeros((nx, ny))
+    visible = np.zeros((nx, ny))
+    for ix in range(nx):
+        for iy in range(ny):
+            total = 0.0
+            blocked = False
+            for iz in range(top[ix, iy], bottom[ix, iy] - 1, -1):
+                value = state[ix, iy, iz]
+                if value == _OBSTACLE:
+                    blocked = True
+                    break
+                total += table[value + STATE_COUNT * priority[ix, iy, iz]]
+            visible[ix, iy] = total
+            gain[ix, iy] = total + obstacle_score if blocked else total
+    return gain, visible

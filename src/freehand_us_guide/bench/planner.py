@@ -1,0 +1,140 @@
+"""Benchmark of the next-best-scan planner and of registration on the thesis setup (§5.1.3).
+
+RoI 120×120×60 mm, workspace 100×100 mm, 6° yaw steps, 15-step sweeps. For each voxel length
+the simulated thesis phantom is scanned with ``Planner.initial_scan`` (frames rendered by the
+B-mode simulator, analysed and registered, nothing cached on disk); then a few guided decisions
+are timed, each followed by registering the frames of the suggested path, so later decisions see
+a map that is further along. Reported per voxel length: the median time of one next-path decision
+(candidate search and sweep choice), and at every decision the ratio of the multi-resolution
+pick's score to the best score of an exhaustive full-resolution search over the same candidates
+(same scoring). Registration is timed on already analysed frames (analysis excluded); analysis
+is timed separately.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from ..geometry import ImageGeometry
+from ..image_analysis import ImageAnalyzer
+from ..planner import Planner, PlannerConfig
+from ..registration import Registrar
+from ..voxel_map import RoiConfig, VoxelMap
+
+
+def default_phantom() -> pathlib.Path:
+    """config/phantom_thesis.yaml of the source tree, or of the installed package."""
+    path = pathlib.Path(__file__).resolve().parents[3] / "config" / "phantom_thesis.yaml"
+    if path.is_file():
+        return path
+    import rospkg
+    return pathlib.Path(rospkg.RosPack().get_path("freehand_us_guide")) / "config" / "phantom_thesis.yaml"
+
+
+class ScanRig:
+    """Renders, analyses and registers frames at given poses into one map."""
+
+    def __init__(self, simulator, analyzer: ImageAnalyzer, registrar: Registrar):
+        self.simulator, self.analyzer, self.registrar = simulator, analyzer, registrar
+
+    def scan(self, poses: np.ndarray) -> tuple[float, float, int]:
+        """Register the frames of ``poses``; returns (analysis seconds, registration seconds, frames)."""
+        images = [self.simulator.render(pose) for pose in poses]
+        started = time.perf_counter()
+        labels = [self.analyzer.analyze(image) for image in images]
+        analysed = time.perf_counter()
+        for label, pose in zip(labels, poses):
+            self.registrar.register(label, pose)
+        return analysed - started, time.perf_counter() - analysed, len(images)
+
+
+def run_voxel_size(voxel_size: float, simulator, geometry: ImageGeometry, decisions: int, repeats: int,
+                   exhaustive: bool) -> dict:
+    voxel_map = VoxelMap(RoiConfig(voxel_size=voxel_size))
+    planner = Planner(geometry, PlannerConfig())
+    analyzer = ImageAnalyzer(geometry)
+    registrar = Registrar(geometry, voxel_map)
+    rig = ScanRig(simulator, analyzer, registrar)
+    # Warm-up (JIT compilation, first-touch allocations) on a scratch map, not timed.
+    scratch = VoxelMap(RoiConfig(voxel_size=voxel_size))
+    initial = planner.initial_scan(voxel_map, 0)
+    Registrar(geometry, scratch).register(analyzer.analyze(simulator.render(initial.poses[0])), initial.poses[0])
+    planner.next_path(scratch, 0, None)
+
+    analyse_s, register_s, frames = rig.scan(initial.poses)
+    result = {"voxel_size": voxel_size, "initial_frames": frames,
+              "analyze_fps": frames / analyse_s, "register_fps": frames / register_s,
+              "coverage_after_initial": voxel_map.coverage(), "counts_after_initial": voxel_map.counts()}
+    previous = initial.anchor[:2, 3]
+    times, ratios, kinds, gains = [], [], [], []
+    for decision in range(decisions):
+        elapsed = []
+        for _ in range(repeats):
+            started = time.perf_counter()
+            path = planner.next_path(voxel_map, decision + 1, previous)
+            elapsed.append(time.perf_counter() - started)
+        times += elapsed
+        if exhaustive:
+            multi = planner.best_candidate(voxel_map, previous, multi_resolution=True)
+            full = planner.best_candidate(voxel_map, previous, multi_resolution=False)
+            ratios.append(multi.score / full.score if full.score > 0 else 1.0)
+        if path is None:
+            break
+        kinds.append(path.kind.name)
+        gains.append(round(path.expected_gain, 1))
+        rig.scan(path.poses)
+        previous = path.anchor[:2, 3]
+    result.update({"plan_ms": 1000.0 * statistics.median(times), "plan_ms_max": 1000.0 * max(times),
+                   "decisions": len(kinds), "kinds": kinds, "expected_gains": gains,
+                   "coverage_final": voxel_map.coverage()})
+    if ratios:
+        result.update({"quality_ratio": min(ratios), "quality_ratios": [round(r, 4) for r in ratios]})
+    return result
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="bench planner", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--voxel-sizes", default="0.001,0.002,0.005", help="m, comma separated")
+    parser.add_argument("--decisions", type=int, default=4, help="guided decisions per voxel length")
+    parser.add_argument("--repeats", type=int, default=5, help="timed repeats of each decision")
+    parser.add_argument("--phantom", type=pathlib.Path, default=None, help="phantom YAML (default: thesis)")
+    parser.add_argument("--no-exhaustive", action="store_true", help="skip the quality ratio")
+    args = parser.parse_args(argv)
+    from ..simulation.bmode import BModeSimulator, RendererConfig
+    from ..simulation.phantom import load_phantom
+
+    geometry = ImageGeometry()
+    simulator = BModeSimulator(load_phantom(args.phantom or default_phantom()), geometry, RendererConfig())
+    summary: dict = {"machine": f"{platform.processor() or platform.machine()}, {_cores()} cores"}
+    for voxel_size in (float(v) for v in args.voxel_sizes.split(",")):
+        result = run_voxel_size(voxel_size, simulator, geometry, args.decisions, args.repeats,
+                                exhaustive=not args.no_exhaustive)
+        print(json.dumps(result), flush=True)
+        tag = f"{round(voxel_size * 1000)}mm"
+        summary[f"plan_ms_{tag}"] = round(result["plan_ms"], 2)
+        if "quality_ratio" in result:
+            summary[f"quality_ratio_{tag}"] = round(result["quality_ratio"], 4)
+        summary[f"register_fps_{tag}"] = round(result["register_fps"], 1)
+        summary[f"analyze_fps_{tag}"] = round(result["analyze_fps"], 1)
+    if "register_fps_1mm" in summary:
+        summary["analyze_fps"] = summary["analyze_fps_1mm"]
+    summary["register_note"] = "register_fps: 459×394 frames already analysed; analysis excluded (analyze_fps)"
+    print(json.dumps(summary))
+    return 0
+
+
+def _cores() -> int:
+    import os
+    return len(os.sched_getaffinity(0))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -90,6 +90,37 @@ def test_rod_surface_and_shadow(sim, phantom):
     assert shadow < 0.2 * beside
 
 
+def test_air_hole_is_a_bright_rimmed_dark_spot(sim):
+    # hole1: centre (−0.035, 0.030, −0.118), radius 1.2 mm, in the plane y = 0.030.
+    profile = sim.render(upright_probe_pose(-0.035, 0.030, SKIN, 0.0))[:, 194:200].astype(float).mean(axis=1)
+    top = int(round(row(0.018 - 0.0012)))
+    assert profile[top - 1:top + 2].max() >= 150
+    # Sound is slower in the hole, so it looks deeper than it is (1540 / 1100).
+    apparent_bottom = top + int(round(row(0.0024 * 1540.0 / 1100.0)))
+    assert profile[top + 8:apparent_bottom - 2].mean() < 10
+    assert profile[apparent_bottom - 2:apparent_bottom + 3].max() >= 150
+
+
+def test_potato_has_a_bright_surface_and_attenuates(sim, phantom):
+    pose = upright_probe_pose(-0.040, -0.024, SKIN, np.pi / 2)
+    image = sim.render(pose).astype(float)
+    potato, wood = phantom.material_label("potato"), phantom.material_label("wood")
+    surface, shallow, deep = [], [], []
+    for u in range(0, GEOMETRY.columns, 3):
+        pixels = GEOMETRY.pixel_to_probe(np.full(GEOMETRY.rows, u), np.arange(GEOMETRY.rows))
+        labels = phantom.material_at(pixels @ pose[:3, :3].T + pose[:3, 3])
+        inside = np.flatnonzero(labels == potato)
+        if inside.size == 0 or (labels == wood).any():  # no potato, or in the rod's shadow
+            continue
+        entry = inside[0]
+        surface.append(image[entry - 2:entry + 3, u].max())
+        shallow.append(image[entry + 5:entry + 25, u].mean())
+        deep.append(image[entry + 60:entry + 100, u].mean())
+    assert len(surface) > 20
+    assert np.median(surface) >= 130
+    assert np.mean(deep) < 0.25 * np.mean(shallow)
+
+
 def test_grazing_side_is_dimmer_than_normal_top():
     top_image = BModeSimulator(interface_phantom([0, 0, 0])).render(upright_probe_pose(0, 0, SKIN, 0.0))
     tilted = interface_phantom([0, np.radians(15.0), 0])

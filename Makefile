@@ -57,7 +57,8 @@ test: deps build
 	@rm -rf $(WS)/build/test_results
 	@$(SETUP) && catkin_make -C $(WS) -j1 run_tests 2>&1 | tee $(WS)/test.log \
 	  | grep -E --line-buffered '^(-- run_tests|\[ *(OK|FAILED|PASSED) *\]|\[ROSTEST\]|.*(passed|failed|error)( in |,))' || true
-	@$(SETUP) && catkin_test_results --all $(WS)/build/test_results | tee $(WS)/test_results.txt | tail -n 25
+	@$(SETUP) && { catkin_test_results --all $(WS)/build/test_results || true; } > $(WS)/test_results.txt; \
+	  tail -n 25 $(WS)/test_results.txt
 	@summary=$$(grep -E '^Summary:' $(WS)/test_results.txt); \
 	total=$$(sed -E 's/Summary: ([0-9]+) tests.*/\1/' <<< "$$summary"); \
 	errors=$$(sed -E 's/.* ([0-9]+) errors.*/\1/' <<< "$$summary"); \

@@ -33,6 +33,8 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   initial_overlap: 0.1
 session:
   coverage_threshold: 0.96
+  strategy: guided           # guided | single_resolution | raster | random | initial_only (baselines)
+  seed: 0                    # random baseline only
   max_paths: 40
   auto_complete: true
   max_refine_paths: 3
@@ -51,3 +53,5 @@ node:
   marker_rate: 2.0           # Hz, at most 5
   blurred_queries: 200       # blurred voxels sent to the scan-plane estimator
   estimator_timeout: 2.0     # s to wait for the estimate_scan_plane service
+  map_dir: ""                # voxel map snapshot after each path ("": results_dir/maps when results_dir is set)
+  resume_map: ""             # start from a snapshot (.npz) instead of an empty map

@@ -13,6 +13,7 @@ from . import voxel_state
 from .geometry import make_pose, rot_x
 from .planner import Planner
 from .scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
+from .strategies import STRATEGIES, Guided, make_strategy
 from .validation import check_range
 from .voxel_map import VoxelMap
 
@@ -27,6 +28,8 @@ class Phase(str, Enum):
 @dataclass(frozen=True)
 class SessionConfig:
     coverage_threshold: float = 0.96     # known fraction that ends the guided phase (thesis §3.2)
+    strategy: str = "guided"             # or a baseline: single_resolution, raster, random, initial_only
+    seed: int = 0                        # for the random baseline
     max_paths: int = 40                  # guided sweeps at most, a safety net for endless sessions
     auto_complete: bool = True           # detect path completion from the tracked pose
     max_refine_paths: int = 3            # REFINE paths in the blurred phase
@@ -37,6 +40,8 @@ class SessionConfig:
 
     def validate(self) -> None:
         check_range("coverage_threshold", self.coverage_threshold, 0.0, 1.0)
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"parameter 'session/strategy' = {self.strategy!r} must be one of {', '.join(STRATEGIES)}")
         check_range("max_paths", self.max_paths, 1, 10000)
         check_range("max_refine_paths", self.max_refine_paths, 0, 100)
         check_range("refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
@@ -70,6 +75,7 @@ class GuideSession:
         self.map = voxel_map
         self.planner = planner
         self.config = config
+        self.strategy = make_strategy(config.strategy, planner, config.seed, config.max_paths)
         self.clock = clock
         self.phase = Phase.INITIAL
         self.current: ScanPath | None = None
@@ -123,7 +129,8 @@ class GuideSession:
             if path is not None:
                 self.phase = Phase.GUIDING
                 return path
-            self.phase = Phase.BLURRED
+            # Re-aiming at blurred voxels is part of guidance; the baselines end here.
+            self.phase = Phase.BLURRED if isinstance(self.strategy, Guided) else Phase.DONE
             return None
         if self.phase == Phase.BLURRED and self.refine_queue:
             return self._suggest(self.refine_queue.pop(0), 0.0)
@@ -154,7 +161,7 @@ class GuideSession:
         if self.map.coverage() >= self.config.coverage_threshold or guided >= self.config.max_paths:
             return None
         started = time.perf_counter()
-        path = self.planner.next_path(self._planning_map(), self._next_id, previous)
+        path = self.strategy.next_path(self._planning_map(), self._next_id, previous)
         self.last_planning_time = time.perf_counter() - started
         if path is None:
             return None

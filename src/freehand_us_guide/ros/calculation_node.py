@@ -6,6 +6,7 @@ callbacks only queue inputs, so the core needs no locks and a slow plan never lo
 from __future__ import annotations
 
 import collections
+import os
 import time
 
 import numpy as np
@@ -22,6 +23,7 @@ from freehand_us_guide.srv import EstimateScanPlane, EstimateScanPlaneRequest
 
 from .. import refine
 from ..image_analysis import ImageAnalyzer
+from ..io.map_io import load_map, save_map
 from ..planner import Planner
 from ..registration import Registrar
 from ..session import GuideSession, Phase
@@ -41,7 +43,7 @@ class CalculationNode:
         self.probe = read_probe_setup()
         self.config = read_config(calculation_config)
         cfg, geometry, self.frames = self.config, self.probe.image, self.probe.frames
-        self.map = VoxelMap(cfg.roi)
+        self.map = self._initial_map()
         self.analyzer = ImageAnalyzer(geometry, cfg.analysis)
         self.registrar = Registrar(geometry, self.map)
         self.session = GuideSession(self.map, Planner(geometry, cfg.planner), cfg.session, clock=rospy.get_time)
@@ -67,6 +69,28 @@ class CalculationNode:
         self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
         rospy.Service("guide/confirm_path", Trigger, self._on_confirm)
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
+
+    def _initial_map(self) -> VoxelMap:
+        path = self.config.node.resume_map
+        if not path:
+            return VoxelMap(self.config.roi)
+        try:
+            voxel_map = load_map(path)
+        except (OSError, ValueError, KeyError) as error:
+            rospy.logfatal(f"calculation_node: parameter 'node/resume_map' = {path!r}: {error}")
+            raise SystemExit(2) from error
+        if voxel_map.config != self.config.roi:
+            rospy.logwarn(f"resuming from {path}: its region of interest {voxel_map.config} "
+                          "replaces the configured one")
+        rospy.loginfo(f"resuming from {path}: coverage {100 * voxel_map.coverage():.1f} %")
+        return voxel_map
+
+    def _save_map(self, path_id: int) -> None:
+        folder = self.config.node.map_dir or (os.path.join(self.config.node.results_dir, "maps")
+                                              if self.config.node.results_dir else "")
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+            save_map(os.path.join(folder, f"map_after_path_{path_id:03d}.npz"), self.map)
 
     # --- callbacks: queue only ---------------------------------------------------------------
     def _on_tf(self, message: TFMessage, static: bool) -> None:
@@ -187,6 +211,7 @@ class CalculationNode:
             return
         rospy.loginfo(f"path {self.session.current.id} completed ({by})")
         self.surface_pub.publish(points_to_cloud(self.map.inclusion_boundary(), self.frames.map, rospy.Time.now()))
+        self._save_map(self.session.current.id)
         path = self.session.complete_current(by)
         if path is None and self.session.phase == Phase.BLURRED:
             path = self._start_blurred_phase()

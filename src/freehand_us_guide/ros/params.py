@@ -25,6 +25,8 @@ class CalculationNodeConfig:
     blurred_queries: int = 200
     estimator_timeout: float = 2.0
     results_dir: str = ""            # where summary.json and the coverage plot go when DONE
+    map_dir: str = ""                # voxel map snapshots after each path ("": results_dir/maps, or none)
+    resume_map: str = ""             # start from this snapshot (.npz) instead of an empty map
 
     def validate(self) -> None:
         check_range("node/tf_timeout", self.tf_timeout, 0.0, 10.0)

@@ -28,6 +28,7 @@ def test_raster_sweeps_cross_the_workspace_both_ways_then_stop():
 
 def test_random_is_reproducible_under_a_seed():
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+
     def first(seed):
         return RandomPoses(Planner(GEOMETRY), seed=seed, max_paths=3).next_path(voxel_map, 0, None).anchor
 

@@ -63,6 +63,8 @@ if(CATKIN_ENABLE_TESTING)
   catkin_run_tests_target(pytest unit pytest-unit.xml
     COMMAND "/usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test -q -p no:cacheprovider --junitxml=${PYTEST_XML}"
     WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  # --- evaluation (closed-loop sessions) ---
+  # --- end evaluation ---
   add_rostest(test/bad_inputs.test)
   add_rostest(test/guide_session.test)
 endif()

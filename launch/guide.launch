@@ -14,6 +14,8 @@
   <arg name="simulation_config" default="$(find freehand_us_guide)/config/simulation.yaml"
        doc="renderer and operator parameters (sim:=true)"/>
   <arg name="guide_config" default="$(find freehand_us_guide)/config/guide.yaml" doc="calculation_node parameters"/>
+  <arg name="strategy" default="guided"
+       doc="guided, or a baseline for evaluation: single_resolution, raster, random, initial_only"/>
   <arg name="estimator" default="true" doc="start the PCL scan-plane estimator for the blurred phase"/>
 
   <rosparam file="$(find freehand_us_guide)/config/probe.yaml" command="load" ns="probe"/>
@@ -23,6 +25,8 @@
     <rosparam file="$(arg guide_config)" command="load"/>
     <param name="roi/voxel_size" value="$(arg voxel_size)"/>
     <param name="node/results_dir" value="$(arg results_dir)"/>
+    <param name="session/strategy" value="$(arg strategy)"/>
+    <param name="session/seed" value="$(arg seed)"/>
     <remap from="us/image" to="$(arg image_topic)"/>
   </node>
 

@@ -16,7 +16,6 @@
   <build_depend>message_generation</build_depend>
   <build_depend>libpcl-all-dev</build_depend>
   <build_depend>eigen</build_depend>
-  <build_depend>pcl_conversions</build_depend>
   <build_export_depend>message_runtime</build_export_depend>
   <exec_depend>message_runtime</exec_depend>
 
@@ -29,6 +28,7 @@
   <depend>visualization_msgs</depend>
   <depend>tf2_ros</depend>
   <depend>tf2_eigen</depend>
+  <depend>pcl_conversions</depend>
 
   <exec_depend>tf2_py</exec_depend>
   <exec_depend>rosbag</exec_depend>

@@ -73,3 +73,32 @@ def test_contact_check():
 def test_parameters_are_validated_with_names():
     with pytest.raises(ValueError, match="inclusion_threshold"):
         ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_threshold=300))
+
+
+def test_an_echo_that_rings_down_before_its_shadow_is_one_obstacle():
+    image = speckle()
+    ring = np.linspace(230, 20, 28).astype(np.uint8)      # 4.2 mm of ring-down, as a wooden rod gives
+    image[140:168, 150:250] = ring[:, None]
+    image[168:, 150:250] = 0
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    obstacle = labels.states == voxel_state.OBSTACLE
+    assert obstacle[140:160, 150:250].all()               # the echo and most of its ring-down
+    assert labels.shadow[170:, 150:250].all() and not labels.shadow[:140].any()
+    assert not obstacle[:, :145].any() and not obstacle[:, 255:].any()
+
+
+def test_a_dark_run_too_far_below_the_echo_is_not_its_shadow():
+    image = speckle()
+    image[100:106, 150:250] = 230
+    image[106:170, 150:250] = 60                          # 9.6 mm of tissue, then dark
+    image[170:, 150:250] = 0
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    assert not (labels.states == voxel_state.OBSTACLE).any()
+    assert not labels.shadow.any()
+    # Under the noise floor, outside any shadow: observed, but blurred.
+    assert labels.blurred[200:, 160:240].all() and (labels.states[200:, 160:240] == voxel_state.BACKGROUND).all()
+
+
+def test_obstacle_thickness_limits_are_validated():
+    with pytest.raises(ValueError, match="obstacle_max_thickness"):
+        AnalysisConfig(obstacle_max_thickness=1e-4).validate()

@@ -114,3 +114,175 @@ def test_config_validation_names_the_parameter():
         PlannerConfig(layers=(1, 2)).validate()
     with pytest.raises(ValueError, match="fan_step"):
         PlannerConfig(fan_step=1.0).validate()
+
+
+def random_map(seed, voxel_size=0.004):
+    """Known tissue with unknown patches and obstacle blobs, as an initial scan leaves it."""
+    rng = np.random.default_rng(seed)
+    voxel_map = known_map(voxel_size)
+    nx, ny, nz = voxel_map.shape
+    for _ in range(6):
+        x, y = rng.integers(0, nx, 2)
+        w, h = rng.integers(2, 10, 2)
+        voxel_map.state[x:x + w, y:y + h, : rng.integers(1, nz)] = voxel_state.UNKNOWN
+    for _ in range(3):
+        x, y, z = rng.integers(0, nx), rng.integers(0, ny), rng.integers(nz // 2, nz)
+        voxel_map.state[x:x + 3, y:y + rng.integers(3, 15), z] = voxel_state.OBSTACLE
+        voxel_map.state[x:x + 3, y:y + 3, :z] = voxel_state.UNKNOWN          # its shadow
+    return voxel_map
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_multi_resolution_search_is_as_good_as_the_exhaustive_one(seed):
+    voxel_map = random_map(seed)
+    planner = Planner(GEOMETRY)
+    previous = np.random.default_rng(seed).uniform(-0.05, 0.05, 2)
+    best = planner.best_candidate(voxel_map, previous)
+    exhaustive = planner.best_candidate(voxel_map, previous, multi_resolution=False)
+    assert best.score >= 0.95 * exhaustive.score
+    assert best.score == pytest.approx(exhaustive.score)      # the bounds make it exact here
+
+
+def test_a_coarse_score_bounds_every_candidate_of_its_cell():
+    voxel_map = random_map(11)
+    planner = Planner(GEOMETRY)
+    coarse, fine = planner.layers(voxel_map)[0], planner.layers(voxel_map)[-1]
+    lines = planner.image_lines(voxel_map.voxel_size)
+    rng = np.random.default_rng(0)
+    i, j, k = rng.integers(0, 27, 200), rng.integers(0, 27, 200), rng.integers(0, len(planner.yaws), 200)
+    bound = coarse.line_sums(i, j, k, lines)
+    for di in range(coarse.factor):
+        for dj in range(coarse.factor):
+            assert (fine.line_sums(i + di, j + dj, k, lines) <= bound + 1e-9).all()
+
+
+def test_candidates_lie_on_column_centres_inside_the_workspace():
+    voxel_map = random_map(2, voxel_size=0.002)
+    best = Planner(GEOMETRY).best_candidate(voxel_map)
+    assert abs(best.x) <= 0.05 and abs(best.y) <= 0.05
+    assert ((best.x + 0.06) / 0.002) % 1.0 == pytest.approx(0.5)
+    assert ((best.y + 0.06) / 0.002) % 1.0 == pytest.approx(0.5)
+
+
+def test_search_prefers_the_priority_region():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002, priority_boxes=((-0.05, -0.05, -0.16, -0.03, 0.05, -0.10),)))
+    voxel_map.state[:] = voxel_state.BACKGROUND
+    voxel_map.state[10:12, 20:40, :] = voxel_state.UNKNOWN    # x ≈ −38 mm, inside the priority box
+    voxel_map.state[48:50, 20:40, :] = voxel_state.UNKNOWN    # x ≈ +38 mm, the same amount
+    planner = Planner(GEOMETRY)
+    best = planner.best_candidate(voxel_map, previous=np.array([0.03, 0.0]))   # nearer the plain one
+    assert best.x < -0.03
+    assert best.score == pytest.approx(2.0 * 20 * 30 - 200.0 * np.hypot(best.x - 0.03, best.y), rel=0.05)
+
+
+def test_linear_sweep_gains_from_columns_match_marching_the_map():
+    voxel_map = random_map(4, voxel_size=0.002)
+    planner = Planner(GEOMETRY)
+    yaw = math.radians(36.0)
+    steps = np.arange(-15, 16)[:, None] * 0.002 * np.array([-math.sin(yaw), math.cos(yaw)])
+    xy = np.array([0.011, -0.007]) + steps
+    poses = np.array([planner.surface_pose(x, y, yaw, voxel_map) for x, y in xy])
+    from freehand_us_guide.planner import _MapView
+    from_columns = planner._linear_step_gains(_MapView(planner, voxel_map), xy, yaw, 15)
+    marched = planner.step_gains(voxel_map, poses, 15)
+    np.testing.assert_allclose(from_columns, marched)
+    assert marched.sum() > 100
+
+
+def reference_visible(planner, voxel_map, pose):
+    """The planner's earlier numpy implementation: sample the image plane at half a voxel."""
+    from freehand_us_guide.scoring import blocked_after_obstacle
+    half = 0.5 * voxel_map.voxel_size
+    count = int(GEOMETRY.width / 2 // half)
+    offsets = np.arange(-count, count + 1) * half
+    depths = np.arange(0.0, GEOMETRY.depth, half)
+    points = pose[:3, 3] + offsets[:, None, None] * pose[:3, 0] - depths[None, :, None] * pose[:3, 2]
+    flat, inside = voxel_map.index_of(points)
+    obstacle = inside & (voxel_map.state.reshape(-1)[flat] == voxel_state.OBSTACLE)
+    return np.unique(flat[inside & ~blocked_after_obstacle(obstacle)])
+
+
+@pytest.mark.parametrize("tilt", [0.0, 25.0, -50.0])
+def test_visible_voxels_stop_after_the_first_obstacle(tilt):
+    voxel_map = random_map(5, voxel_size=0.002)
+    voxel_map.state[25:35, 20:40, 20] = voxel_state.OBSTACLE
+    planner = Planner(GEOMETRY)
+    pose = planner.surface_pose(0.0, 0.0, math.radians(30.0), voxel_map, math.radians(tilt))
+    visible = planner.visible_voxels(voxel_map, pose)
+    np.testing.assert_array_equal(visible, reference_visible(planner, voxel_map, pose))
+    if tilt == 0.0:
+        ijk = np.stack(np.unravel_index(visible, voxel_map.shape), axis=1)
+        under = (ijk[:, 0] >= 25) & (ijk[:, 0] < 35) & (ijk[:, 1] >= 20) & (ijk[:, 1] < 40)
+        assert under.any() and ijk[under, 2].min() == 20      # the plate is seen, nothing below it
+
+
+def test_fan_sweep_is_trimmed_to_the_tilts_that_add_voxels():
+    from freehand_us_guide.planner import Candidate
+    voxel_map = known_map()
+    # Unknown voxels 20–28 mm to one side of the contact line, 30–50 mm deep: only a fan tilted
+    # 25°–40° that way reaches them.
+    voxel_map.state[20:40, 40:44, 5:15] = voxel_state.UNKNOWN
+    planner = Planner(GEOMETRY)
+    poses, gain = planner.sweep(voxel_map, Candidate(0.0, 0.0, 0.0, 0.0), PathKind.FAN)
+    tilts = np.degrees([tilt_angle(p) for p in poses])
+    # From the anchor to the last useful tilt; the other side and the steps beyond are trimmed.
+    np.testing.assert_allclose(tilts, np.arange(0.0, 41.0, 5.0), atol=1e-9)
+    full = np.array([planner.surface_pose(0.0, 0.0, 0.0, voxel_map, math.radians(t)) for t in range(-60, 61, 5)])
+    step_gains = planner.step_gains(voxel_map, full, 12)
+    assert gain == step_gains.sum() and step_gains[:17].sum() == 0 and (step_gains[17:21] > 0).all()
+    assert 0.5 * 800 < gain < 800                    # 5° apart, the planes pass between some voxels
+
+
+def test_initial_scan_images_lie_on_voxel_row_centres():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.001))
+    path = Planner(GEOMETRY).initial_scan(voxel_map)
+    rows = (path.poses[:, 1, 3] + 0.06) / 0.001
+    np.testing.assert_allclose(rows % 1.0, 0.5, atol=1e-6)
+    assert len(np.unique(np.floor(rows))) == 100          # every row of the 100 mm workspace, once per lane
+
+
+def test_flat_skin_defaults_to_the_top_of_the_map():
+    voxel_map = known_map()
+    planner = Planner(GEOMETRY)
+    assert planner.surface_pose(0.01, 0.02, 0.0, voxel_map)[2, 3] == pytest.approx(voxel_map.top_z)
+    assert Planner(GEOMETRY, skin_height=-0.105).surface_pose(0.0, 0.0, 0.0, voxel_map)[2, 3] == pytest.approx(-0.105)
+
+
+def sloped_skin():
+    """Skin falling from −100 mm at x = −60 mm to −112 mm at x = +60 mm."""
+    from freehand_us_guide.planner import Surface
+    x = np.linspace(-0.06, 0.06, 13)
+    heights = np.repeat((-0.100 - 0.1 * (x + 0.06))[:, None], 13, axis=1)
+    return Surface(heights, origin=(-0.06, -0.06), spacing=0.01)
+
+
+def test_height_map_skin_places_candidates_on_it_and_air_is_no_target():
+    surface = sloped_skin()
+    assert float(surface.height(0.0, 0.03)) == pytest.approx(-0.106)
+    assert float(surface.height(0.5, 0.0)) == pytest.approx(-0.112)          # the edge holds beyond the grid
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))                      # all unknown
+    planner = Planner(GEOMETRY, surface=surface)
+    above = surface.above(voxel_map)
+    assert above[0].sum() == 0 and above[-1].sum() == voxel_map.shape[1] * 6     # 0 mm, 11.8 mm of air
+    weights = planner.voxel_weights(voxel_map)
+    assert weights[above].sum() == 0.0 and (weights[~above] == 1.0).all()
+    fine = planner.layers(voxel_map)[-1]
+    assert fine.gain[0, 0] == 30 and fine.gain[-1, 0] == 24
+    path = planner.next_path(voxel_map, 1)
+    for pose in path.poses:
+        x, y = pose[:2, 3]
+        assert pose[2, 3] == pytest.approx(float(surface.height(x, y)))
+
+
+def test_voxels_above_the_skin_do_not_attract_the_planner():
+    surface = sloped_skin()
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
+    voxel_map.state[~surface.above(voxel_map)] = voxel_state.BACKGROUND    # all tissue known, air not
+    assert Planner(GEOMETRY, surface=surface).next_path(voxel_map, 1) is None
+    assert Planner(GEOMETRY).next_path(voxel_map, 1) is not None          # a flat skin would call it tissue
+
+
+def test_layer_factors_must_nest():
+    with pytest.raises(ValueError, match="layers"):
+        PlannerConfig(layers=(3, 2, 1), keep=(8, 8)).validate()
+    PlannerConfig(layers=(6, 3, 1), keep=(8, 8)).validate()

@@ -72,3 +72,38 @@ def test_rotated_frame_at_1mm_leaves_no_gaps_along_its_line():
     iy = np.floor((s * np.sin(np.radians(37)) + 0.06) / 0.001).astype(int)
     # Half-voxel sampling can miss a chord that clips a voxel corner; the next frame of a sweep fills it.
     assert top_layer[ix, iy].mean() > 0.95
+
+
+def test_within_a_frame_the_higher_state_wins_and_a_thin_obstacle_survives():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
+    labels = frame()
+    labels.states[210, 100:300] = voxel_state.OBSTACLE         # one pixel row: 0.15 mm of a 2 mm voxel
+    labels.states[300:302, 100:300] = voxel_state.INCLUSION     # not at any block centre
+    Registrar(GEOMETRY, voxel_map).register(labels, upright_probe_pose(0.0, 0.001, -0.10, 0.0))
+    slab = voxel_map.state[:, 30, :]
+    # Row 210 → 31.5 mm deep → iz 14; columns 100–299 → x −14.5…15.4 mm → ix 22–37. Every voxel the
+    # row crosses is obstacle, despite the background pixels around it.
+    assert (slab[22:38, 14] == voxel_state.OBSTACLE).all()
+    assert (slab[22:38, 13] == voxel_state.BACKGROUND).all() and (slab[22:38, 15] == voxel_state.BACKGROUND).all()
+    # Inclusion pixels between block centres are sampled away: the registration is a preview.
+    assert (slab == voxel_state.INCLUSION).sum() <= 7
+
+
+def test_a_reliable_view_in_the_same_frame_beats_a_blurred_one():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
+    labels = frame(voxel_state.INCLUSION)
+    registrar = Registrar(GEOMETRY, voxel_map)
+    # Alternate blocks of 6 columns (0.9 mm) blurred: every 2 mm voxel gets samples of both kinds.
+    labels.blurred[:, (np.arange(GEOMETRY.columns) // 6) % 2 == 0] = True
+    registrar.register(labels, upright_probe_pose(0.0, 0.001, -0.10, 0.0))
+    assert (voxel_map.state[:, 30, :] != voxel_state.UNKNOWN).sum() == 30 * 30
+    assert not voxel_map.blurred.any()
+
+
+def test_registration_writes_count_and_poses_outside_the_map_write_nothing():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.001))
+    registrar = Registrar(GEOMETRY, voxel_map)
+    assert registrar.register(frame(), upright_probe_pose(0.3, 0.0, -0.10, 0.0)) == 0
+    assert not (voxel_map.state != voxel_state.UNKNOWN).any()
+    writes = registrar.register(frame(), upright_probe_pose(0.0, 0.0005, -0.10, 0.3))
+    assert writes > (voxel_map.state != voxel_state.UNKNOWN).sum() > 59 * 60 * 0.9

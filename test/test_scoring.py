@@ -19,3 +19,40 @@ def test_ray_gain_counts_until_the_obstacle_then_penalises():
 def test_shadow_starts_behind_the_obstacle():
     obstacle = np.array([0, 1, 0, 0], dtype=bool)
     assert blocked_after_obstacle(obstacle).tolist() == [False, False, True, True]
+
+
+def test_weight_table_is_cell_weights_of_every_state_and_priority():
+    from freehand_us_guide.scoring import STATE_COUNT, weight_table
+    table = weight_table(1.0, 3.0)
+    for state in range(STATE_COUNT):
+        for priority in (False, True):
+            expected = cell_weights(np.array([state], np.uint8), np.array([priority]), 1.0, 3.0)[0]
+            assert table[state + STATE_COUNT * priority] == expected
+    assert table[int(voxel_state.UNKNOWN) + STATE_COUNT] == 3.0 and table[int(voxel_state.BACKGROUND)] == 0.0
+
+
+def test_column_gains_are_ray_gain_marched_down_between_top_and_bottom():
+    from freehand_us_guide.scoring import column_gains, weight_table
+    rng = np.random.default_rng(3)
+    state = rng.choice(np.array([0, 0, 1, 2, 3], np.uint8), size=(7, 6, 20), p=[0.5, 0.2, 0.15, 0.1, 0.05])
+    priority = rng.random(state.shape) < 0.3
+    top = rng.integers(-1, 20, size=(7, 6))
+    bottom = np.minimum(rng.integers(0, 12, size=(7, 6)), np.maximum(top, 0))
+    gain, visible = column_gains(state, priority.view(np.uint8), top, bottom, weight_table(1.0, 2.0), -100.0)
+    weights = cell_weights(state, priority, 1.0, 2.0)
+    for ix in range(7):
+        for iy in range(6):
+            cells = np.arange(top[ix, iy], bottom[ix, iy] - 1, -1)       # downward, empty when top < 0
+            w, o = weights[ix, iy, cells], state[ix, iy, cells] == voxel_state.OBSTACLE
+            expected = ray_gain(w, o, -100.0) if w.size else 0.0
+            assert gain[ix, iy] == expected
+            assert visible[ix, iy] == expected + (100.0 if o.any() else 0.0)
+
+
+def test_column_that_starts_on_an_obstacle_gains_only_the_penalty():
+    from freehand_us_guide.scoring import column_gains, weight_table
+    state = np.zeros((1, 1, 5), np.uint8)
+    state[0, 0, 4] = voxel_state.OBSTACLE
+    gain, visible = column_gains(state, np.zeros_like(state), np.array([[4]]), np.array([[0]]),
+                                 weight_table(1.0, 2.0), -100.0)
+    assert gain[0, 0] == -100.0 and visible[0, 0] == 0.0

@@ -123,3 +123,37 @@ def test_voxels_a_path_failed_to_reveal_stop_attracting_the_planner():
     assert session.phase == Phase.BLURRED
     assert session.given_up.sum() == 4 * 4 * 4
     assert voxel_map.coverage() < 1.0     # coverage still counts them as unknown
+
+
+@pytest.mark.parametrize("kind", [PathKind.LINEAR, PathKind.FAN])
+@pytest.mark.parametrize("seed", [1, 4])
+def test_a_simulated_operator_completes_paths_despite_hand_noise_and_tracker_drift(kind, seed):
+    from freehand_us_guide.planner import Candidate
+    from freehand_us_guide.simulation.operator import OperatorConfig, SimulatedOperator
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
+    planner = Planner(GEOMETRY)
+    voxel_map.state[:] = voxel_state.UNKNOWN
+    poses, _ = planner.sweep(voxel_map, Candidate(0.01, -0.02, np.radians(30), 0.0), kind)
+    path = ScanPath(id=1, kind=kind, poses=poses, anchor=poses[len(poses) // 2])
+    # Three times the default drift: a few millimetres and degrees off by the end of the path.
+    config = OperatorConfig(tracker_drift_position=6e-4, tracker_drift_angle=3e-3)
+    operator = SimulatedOperator(config, seed, planner.surface_pose(0.0, 0.0, 0.0, voxel_map))
+    operator.follow(path, 0.0)
+    progress = PathProgress(path)
+    times = np.arange(0.0, 60.0, 1.0 / 30.0)
+    end = next(t for t in times if operator.finished(t))
+    fractions = []
+    for t in times[times <= end + 1.0]:
+        progress.update(operator.tracked_pose(t))
+        fractions.append((t, progress.complete, progress.fraction))
+    halfway = next(f for f in fractions if f[0] >= 0.5 * (config.reaction_lag + end))
+    assert not halfway[1] and halfway[2] < 0.8
+    assert progress.complete
+
+
+def test_drift_along_the_path_does_not_hide_its_first_waypoint():
+    poses = [make_pose(np.eye(3), [x, 0, -0.1]) for x in np.linspace(-0.03, 0.03, 31)]
+    progress = PathProgress(ScanPath(id=1, kind=PathKind.LINEAR, poses=poses, anchor=poses[15]))
+    for pose in poses:                          # the tracker reports every pose 3 mm further along
+        progress.update(make_pose(np.eye(3), pose[:3, 3] + [0.003, 0.0, 0.0]))
+    assert progress.reached[0] and progress.complete

@@ -4,11 +4,11 @@ linear and a fan sweep.
 
 Candidates are upright (thesis §4.3.1: θ = φ = 0), so every image column is a vertical voxel
 column. One pass over the map gives each column's eq. 3.1 gain; a candidate's score is then
-the sum of the column gains under its image line, and the coarse layers of Algorithm 3 are that
-gain map averaged over 2×2 and 4×4 columns (the map at 2× and 4× the voxel length, as the
-columns see it). A linear sweep is a row of upright poses, so its new voxels also follow from
-the column pass; only the tilted poses of a fan sweep are marched through the 3D map. See
-docs/planner.md.
+the sum of the column gains under its image line. The coarse layers of Algorithm 3 see that
+gain map at 2× and 4× the voxel length, each coarse entry holding the best of the fine columns
+it covers, so a coarse score bounds the fine scores of the candidates it stands for. A linear
+sweep is a row of upright poses, so its new voxels also follow from the column pass; only the
+tilted poses of a fan sweep are marched through the 3D map. See docs/planner.md.
 """
 from __future__ import annotations
 
@@ -50,8 +50,9 @@ class PlannerConfig:
         check_range("workspace_size", self.workspace_size, 1e-3, 1.0)
         check_range("yaw_step", self.yaw_step, math.radians(0.5), math.radians(90.0))
         if not self.layers or self.layers[-1] != 1 or any(
-                a <= b for a, b in zip(self.layers, self.layers[1:])):
-            raise ValueError(f"parameter 'layers' = {self.layers} must decrease strictly and end with 1")
+                a <= b or a % b for a, b in zip(self.layers, self.layers[1:])):
+            raise ValueError(f"parameter 'layers' = {self.layers} must decrease strictly, each factor a "
+                             "multiple of the next, and end with 1")
         if len(self.keep) != len(self.layers) - 1 or min(self.keep, default=1) < 1:
             raise ValueError(f"parameter 'keep' = {self.keep} needs {len(self.layers) - 1} values >= 1")
         check_range("obstacle_score", self.obstacle_score, -1e6, 0.0)

@@ -47,7 +47,9 @@ class CompletionConfig:
     Euclidean check because tracking errors tripped it). A waypoint counts as reached when it is
     the waypoint nearest to the tracked probe and within ``position_tolerance`` and
     ``angle_tolerance`` of it; "nearest" keeps a probe that rests at one end of a short sweep
-    from ticking off the whole sweep at once.
+    from ticking off the whole sweep at once. An end waypoint also counts when the probe is
+    within tolerance of it and nearer to it, in waypoints, than to the other end: drift along
+    the path may keep the end from ever being the nearest waypoint.
     """
 
     position_tolerance: float = 0.008   # m
@@ -75,7 +77,13 @@ class PathProgress:
         distance = np.linalg.norm(self.path.poses[:, :3, 3] - probe_pose[:3, 3], axis=1)
         angle = rotation_angle(self.path.poses[:, :3, :3], probe_pose[:3, :3])
         nearest = int(np.argmin(distance / cfg.position_tolerance + angle / cfg.angle_tolerance))
-        if distance[nearest] > cfg.position_tolerance or angle[nearest] > cfg.angle_tolerance:
+        within = (distance <= cfg.position_tolerance) & (angle <= cfg.angle_tolerance)
+        last = len(within) - 1
+        if within[0] and nearest <= last - nearest:
+            self.reached[0] = True
+        if within[last] and last - nearest <= nearest:
+            self.reached[last] = True
+        if not within[nearest]:
             return
         self.reached[nearest] = True
         if self._last is not None and abs(nearest - self._last) <= self.bridge:

@@ -1,0 +1,217 @@
+"""Algorithm 1 in 2D: an initial scan of straight-down beams, then greedy next-best poses scored
+by the planner's eq. 3.1 rules along Bresenham rays, with the planner's continuity term.
+
+A pose is (x, θ): the sensor tip's lateral position on the top edge and the beam's angle to it.
+The map holds voxel_state values; an image registers the latest state of every pixel it saw.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy import ndimage
+
+from .. import voxel_state
+from ..scoring import cell_weights, ray_gain
+from ..validation import check_range
+from .raytrace import trace
+from .worlds import Grid
+
+
+class Scanner(Protocol):
+    """Acquires 1D images: the observed state of every traced pixel, UNKNOWN where nothing was seen."""
+
+    def images(self, x: np.ndarray, theta: np.ndarray, traces: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class GreedyConfig:
+    position_step: float = 1e-4            # m, spacing of candidate tips on the top edge
+    angle_step: float = math.radians(1.0)  # candidate beam angles
+    min_angle: float = math.radians(30.0)  # θ limits of a sensor with thickness (thesis §3.2)
+    max_angle: float = math.radians(150.0)
+    initial_step: float = 1e-4             # m, spacing of the straight-down beams of the initial scan
+    unknown_score: float = 1.0             # eq. 3.1
+    priority_score: float = 2.0            # an unknown pixel near found target
+    priority_radius: float = 1e-3          # m, how near
+    obstacle_score: float = -100.0         # eq. 3.1: a beam that meets a known obstacle
+    continuity_weight: float = 2000.0      # score lost per metre of pose distance
+    rotation_lever: float = 0.01           # m of pose distance per radian of beam rotation
+    known_goal: float = 0.96               # stop above this known fraction (thesis §3.2)
+    min_gain: int = 10                     # stop when no pose reveals this many new pixels (§3.3)
+    max_steps: int = 5000
+
+    def validate(self) -> None:
+        check_range("position_step", self.position_step, 1e-6, 0.01)
+        check_range("angle_step", self.angle_step, math.radians(0.05), math.radians(30.0))
+        check_range("min_angle", self.min_angle, math.radians(1.0), math.radians(90.0))
+        check_range("max_angle", self.max_angle, math.radians(90.0), math.radians(179.0))
+        check_range("initial_step", self.initial_step, 1e-6, 0.01)
+        check_range("priority_radius", self.priority_radius, 0.0, 0.05)
+        check_range("obstacle_score", self.obstacle_score, -1e6, 0.0)
+        check_range("continuity_weight", self.continuity_weight, 0.0, 1e9)
+        check_range("rotation_lever", self.rotation_lever, 0.0, 1.0)
+        check_range("known_goal", self.known_goal, 0.0, 1.0)
+        check_range("min_gain", self.min_gain, 1, 10 ** 6)
+        check_range("max_steps", self.max_steps, 0, 10 ** 6)
+
+    def angles(self) -> np.ndarray:
+        count = int(round((self.max_angle - self.min_angle) / self.angle_step))
+        return np.linspace(self.min_angle, self.max_angle, count + 1)
+
+
+def tip_positions(grid: Grid, step: float) -> np.ndarray:
+    """Tips spaced ``step`` apart, centred on the top edge and inside it."""
+    count = int(math.floor((grid.width - 1e-12) / step))
+    offsets = (np.arange(count + 1) - count / 2.0) * step
+    return offsets[np.abs(offsets) < grid.width / 2.0]
+
+
+@dataclass
+class GreedyResult:
+    """The map after each acquisition, kept as changes so any step can be redrawn."""
+
+    grid: Grid
+    state: np.ndarray                       # final map
+    initial_poses: np.ndarray               # (n, 2) x, θ of the initial scan
+    poses: list = field(default_factory=list)   # (x, θ) of every greedy step
+    gains: list = field(default_factory=list)   # new pixels each greedy step revealed
+    stop_reason: str = ""
+    _changes: list = field(default_factory=list, repr=False)  # per acquisition: (flat, old state)
+
+    @property
+    def steps(self) -> int:
+        return len(self.poses)
+
+    @property
+    def known_fraction(self) -> float:
+        return float(np.mean(self.state != voxel_state.UNKNOWN))
+
+    @property
+    def unknown_pixels(self) -> int:
+        return int(np.count_nonzero(self.state == voxel_state.UNKNOWN))
+
+    def state_after(self, acquisition: int) -> np.ndarray:
+        """The map after ``acquisition`` acquisitions: 0 = nothing, 1 = initial scan, 1 + k = step k."""
+        state = self.state.copy().ravel()
+        for flat, old in reversed(self._changes[acquisition:]):
+            state[flat] = old
+        return state.reshape(self.grid.shape)
+
+
+class GreedySearch:
+    """Candidate beams are traced once; each step rescores them all on the current map."""
+
+    def __init__(self, grid: Grid, config: GreedyConfig = GreedyConfig()):
+        config.validate()
+        grid.validate()
+        self.grid = grid
+        self.config = config
+        tips = tip_positions(grid, config.position_step)
+        angles = config.angles()
+        self.x = np.repeat(tips, len(angles))
+        self.theta = np.tile(angles, len(tips))
+        steps = trace(grid, self.x, self.theta).T                # (steps, rays), contiguous
+        used = int(np.max(np.count_nonzero(steps < grid.size, axis=0)))
+        self._steps = steps[:used]
+        self.traces = self._steps.T
+        # Which rays cross each pixel (CSR over the flattened traces), to rescore only those.
+        flat = self._steps.ravel()
+        order = np.argsort(flat, kind="stable")
+        self._ray_of_entry = (order % len(self.x)).astype(np.int32)
+        self._priority = None     # (target mask, its priority neighbourhood), recomputed on change
+        self._pixel_start = np.searchsorted(flat[order], np.arange(grid.size + 2)).astype(np.int64)
+
+    def rays_through(self, pixels: np.ndarray) -> np.ndarray:
+        """Candidate rays that cross any of the given flat pixel indices."""
+        starts, ends = self._pixel_start[pixels], self._pixel_start[pixels + 1]
+        counts = ends - starts
+        if counts.sum() == 0:
+            return np.zeros(0, dtype=np.int64)
+        offsets = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        return np.unique(self._ray_of_entry[offsets])
+
+    def weights(self, state: np.ndarray) -> np.ndarray:
+        """Eq. 3.1 per pixel; unknown pixels within priority_radius of found target score higher."""
+        target = state == voxel_state.INCLUSION
+        if self._priority is None or not np.array_equal(target, self._priority[0]):
+            radius = int(round(self.config.priority_radius / self.grid.pixel_size))
+            near = ndimage.binary_dilation(target, iterations=radius) if radius and target.any() else None
+            self._priority = (target, near)
+        return cell_weights(state, self._priority[1], self.config.unknown_score, self.config.priority_score)
+
+    def pixel_terms(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per pixel, with a neutral sentinel appended: eq. 3.1 weight, known obstacle, unknown."""
+        weights = np.append(self.weights(state).ravel(), 0.0).astype(np.float32)
+        obstacle = np.append(state.ravel() == voxel_state.OBSTACLE, False)
+        unknown = np.append(state.ravel() == voxel_state.UNKNOWN, False).astype(np.float32)
+        return weights, obstacle, unknown
+
+    def ray_scores(self, terms: tuple, rays: np.ndarray | slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 3.1 gain of the candidate rays and the new pixels each would reveal (before continuity)."""
+        weights, obstacle, unknown = terms
+        steps = self._steps[:, rays]          # (steps, rays): ray_gain's last axis is then the fast one
+        blocked = obstacle[steps].T
+        return (ray_gain(weights[steps].T, blocked, self.config.obstacle_score),
+                ray_gain(unknown[steps].T, blocked, 0.0))
+
+    def pose_distance(self, pose: tuple) -> np.ndarray:
+        """Distance (m) of every candidate from a pose: tip travel plus the rotation at the lever."""
+        return np.abs(self.x - pose[0]) + self.config.rotation_lever * np.abs(self.theta - pose[1])
+
+    def run(self, scanner: Scanner) -> GreedyResult:
+        """Initial scan, then greedy steps until the known goal or no pose reveals min_gain pixels.
+
+        After each image only the rays through pixels whose terms changed are rescored, and only
+        while they can still reveal min_gain pixels: a ray's count of unknown pixels before a known
+        obstacle never grows, since images only make pixels known."""
+        cfg = self.config
+        state = np.full(self.grid.shape, voxel_state.UNKNOWN, dtype=np.uint8)
+        tips = tip_positions(self.grid, cfg.initial_step)
+        initial = np.stack([tips, np.full_like(tips, math.pi / 2.0)], axis=1)
+        result = GreedyResult(self.grid, state, initial)
+        self._acquire(scanner, result, tips, initial[:, 1], trace(self.grid, tips, initial[:, 1]))
+        terms = self.pixel_terms(state)
+        gain, new_pixels = self.ray_scores(terms)
+        alive = new_pixels >= cfg.min_gain
+        previous = None
+        while True:
+            if result.known_fraction > cfg.known_goal:
+                result.stop_reason = f"known fraction above {cfg.known_goal:.0%}"
+                break
+            if result.steps >= cfg.max_steps:
+                result.stop_reason = f"step limit {cfg.max_steps}"
+                break
+            if not alive.any():
+                result.stop_reason = f"no pose reveals {cfg.min_gain} new pixels"
+                break
+            score = gain if previous is None else gain - cfg.continuity_weight * self.pose_distance(previous)
+            best = int(np.argmax(np.where(alive, score, -np.inf)))
+            pose = (float(self.x[best]), float(self.theta[best]))
+            result.poses.append(pose)
+            result.gains.append(int(new_pixels[best]))
+            self._acquire(scanner, result, self.x[best:best + 1], self.theta[best:best + 1],
+                          self.traces[best:best + 1])
+            previous = pose
+            updated = self.pixel_terms(state)
+            changed = np.zeros_like(updated[1])
+            for old, new in zip(terms, updated):
+                changed |= old != new
+            terms = updated
+            rays = self.rays_through(np.flatnonzero(changed[:-1]))
+            rays = rays[alive[rays]]
+            gain[rays], new_pixels[rays] = self.ray_scores(terms, rays)
+            alive[rays] = new_pixels[rays] >= cfg.min_gain
+        return result
+
+    def _acquire(self, scanner: Scanner, result: GreedyResult, x, theta, traces) -> None:
+        images = scanner.images(x, theta, traces)
+        seen = (traces < self.grid.size) & (images != voxel_state.UNKNOWN)
+        flat, values = traces[seen], images[seen]
+        flat, last = np.unique(flat[::-1], return_index=True)   # latest image wins
+        values = values[::-1][last]
+        state = result.state.reshape(-1)
+        result._changes.append((flat, state[flat].copy()))
+        state[flat] = values

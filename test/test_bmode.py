@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import maximum_filter
 
-from freehand_us_guide.geometry import ImageGeometry, upright_probe_pose
+from freehand_us_guide.config import from_mapping
+from freehand_us_guide.geometry import ImageGeometry, rot_y, upright_probe_pose
 from freehand_us_guide.simulation.bmode import BModeSimulator, RendererConfig, visible_voxels
 from freehand_us_guide.simulation.phantom import Phantom, load_phantom
 from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
@@ -197,8 +198,7 @@ def test_no_coupling_gives_a_blank_image(sim):
     assert sim.render(upright_probe_pose(0.0, 0.0, SKIN + 0.5e-3, 0.0)).mean() > 10
     # Rocked about the elevation axis, the lifted end of the array goes blank.
     rocked = upright_probe_pose(0.0, 0.045, SKIN, 0.0)
-    rocked[:3, :3] = rocked[:3, :3] @ np.array([[np.cos(0.2), 0, np.sin(0.2)], [0, 1, 0],
-                                                 [-np.sin(0.2), 0, np.cos(0.2)]])
+    rocked[:3, :3] = rocked[:3, :3] @ rot_y(0.2)
     image = sim.render(rocked)
     assert not image[:, :100].any() and image[:, -100:].mean() > 10
 
@@ -240,5 +240,5 @@ def test_renderer_config_validation():
     with pytest.raises(ValueError, match="scan_lines"):
         RendererConfig(scan_lines=1).validate()
     with pytest.raises(ValueError, match="unknown"):
-        RendererConfig.from_dict({"brightness": 3})
-    assert RendererConfig.from_dict({"frequency": "5.0e6"}).frequency == 5.0e6
+        from_mapping(RendererConfig, {"brightness": 3}, "renderer")
+    assert from_mapping(RendererConfig, {"frequency": "5.0e6"}, "renderer").frequency == 5.0e6

@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from freehand_us_guide.config import from_mapping
 from freehand_us_guide.geometry import upright_probe_pose
 from freehand_us_guide.scan_path import PathKind, ScanPath, rotation_angle
 from freehand_us_guide.simulation.operator import OperatorConfig, SimulatedOperator
@@ -133,4 +134,4 @@ def test_operator_config_validation():
     with pytest.raises(ValueError, match="speed"):
         OperatorConfig(speed=0.0).validate()
     with pytest.raises(ValueError, match="unknown"):
-        OperatorConfig.from_dict({"patience": 1.0})
+        from_mapping(OperatorConfig, {"patience": 1.0}, "operator")

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pathlib
 
-import yaml
-
+from ..config import from_mapping, load_yaml
 from .bmode import BModeSimulator, RendererConfig, scan_line_layout, visible_voxels
 from .operator import OperatorConfig, SimulatedOperator
 from .phantom import Material, Phantom, load_phantom
@@ -17,6 +16,6 @@ __all__ = ["BModeSimulator", "RendererConfig", "scan_line_layout", "visible_voxe
 
 def load_simulation_config(path: str | pathlib.Path) -> tuple[RendererConfig, OperatorConfig]:
     """Renderer and operator parameters from config/simulation.yaml (sections ``renderer``, ``operator``)."""
-    with open(path, encoding="utf-8") as stream:
-        values = yaml.safe_load(stream) or {}
-    return RendererConfig.from_dict(values.get("renderer")), OperatorConfig.from_dict(values.get("operator"))
+    values = load_yaml(str(path))
+    return (from_mapping(RendererConfig, values.get("renderer"), "renderer"),
+            from_mapping(OperatorConfig, values.get("operator"), "operator"))

@@ -11,7 +11,7 @@ the image (see docs/simulation.md).
 from __future__ import annotations
 
 import functools
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -59,17 +59,6 @@ class RendererConfig:
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"renderer {name}={getattr(self, name)!r} must be in {allowed}")
-
-    @classmethod
-    def from_dict(cls, values: dict | None) -> "RendererConfig":
-        defaults = asdict(cls())
-        unknown = set(values or {}) - set(defaults)
-        if unknown:
-            raise ValueError(f"renderer: unknown keys {sorted(unknown)}, allowed {sorted(defaults)}")
-        # YAML reads 5.0e6 as a string: coerce each value to its field's type.
-        config = cls(**{key: type(defaults[key])(value) for key, value in (values or {}).items()})
-        config.validate()
-        return config
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ tracker reports the pose with jitter and a slow drift (the thesis saw accumulati
 IMU error). Deterministic under a seed."""
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
@@ -58,17 +58,6 @@ class OperatorConfig:
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"operator {name}={getattr(self, name)!r} must be in {allowed}")
-
-    @classmethod
-    def from_dict(cls, values: dict | None) -> "OperatorConfig":
-        defaults = asdict(cls())
-        unknown = set(values or {}) - set(defaults)
-        if unknown:
-            raise ValueError(f"operator: unknown keys {sorted(unknown)}, allowed {sorted(defaults)}")
-        # YAML reads 5.0e6 as a string: coerce each value to its field's type.
-        config = cls(**{key: type(defaults[key])(value) for key, value in (values or {}).items()})
-        config.validate()
-        return config
 
 
 def rotation_from_vector(vector: np.ndarray) -> np.ndarray:

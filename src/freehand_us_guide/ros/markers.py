@@ -53,7 +53,7 @@ TEXT_COLOUR = ColorRGBA(1.0, 1.0, 1.0, 1.0)
 class DisplayConfig:
     tile_size: float = 0.012           # m, xy edge of a voxel chunk (the thesis RoI: 10 × 10 tiles)
     background_spacing: float = 0.004  # m, lattice of the background voxels drawn (every 2nd voxel at least)
-    refresh_points: int = 20000        # unchanged voxels re-sent per update for viewers that joined late
+    refresh_points: int = 4000         # unchanged voxels re-sent per update for viewers that joined late
     ghost_speed: float = 0.04          # m/s of the handle point of the probe moving along the sweep
     trace_height: float = 0.08         # m up the handle where the path line is drawn
     chevron_spacing: float = 0.015     # m between the direction marks along the path line

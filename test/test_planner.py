@@ -286,3 +286,11 @@ def test_layer_factors_must_nest():
     with pytest.raises(ValueError, match="layers"):
         PlannerConfig(layers=(3, 2, 1), keep=(8, 8)).validate()
     PlannerConfig(layers=(6, 3, 1), keep=(8, 8)).validate()
+
+
+def test_visible_voxels_of_a_path_are_the_union_of_its_poses():
+    voxel_map = random_map(7, voxel_size=0.002)
+    planner = Planner(GEOMETRY)
+    poses = np.array([planner.surface_pose(0.004 * s, 0.0, 0.3, voxel_map, math.radians(10 * s)) for s in range(-3, 4)])
+    union = np.unique(np.concatenate([planner.visible_voxels(voxel_map, p) for p in poses]))
+    np.testing.assert_array_equal(planner.visible_voxels(voxel_map, poses), union)

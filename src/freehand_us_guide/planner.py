@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from . import voxel_state
-from .geometry import ImageGeometry, upright_probe_pose
+from .geometry import ImageGeometry
 from .scan_path import PathKind, ScanPath
 from .scoring import STATE_COUNT, cell_weights, column_gains, weight_table
 from .validation import check_range
@@ -331,8 +331,21 @@ class Planner:
 
     # --- sweeps --------------------------------------------------------------------------------
     def surface_pose(self, x: float, y: float, yaw: float, voxel_map: VoxelMap, tilt: float = 0.0) -> np.ndarray:
-        z = float(self.surface_of(voxel_map).height(x, y))
-        return upright_probe_pose(x, y, z, yaw, tilt)
+        """Probe pose touching the skin at (x, y), array at ``yaw``, tilted about the contact line."""
+        return self.surface_poses(x, y, yaw, voxel_map, tilt)[0]
+
+    def surface_poses(self, x, y, yaw, voxel_map: VoxelMap, tilt=0.0) -> np.ndarray:
+        """(n, 4, 4) ``surface_pose`` of arrays of positions, yaws and tilts (broadcast)."""
+        x, y, yaw, tilt = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (x, y, yaw, tilt)))
+        c, s, ct, st = np.cos(yaw), np.sin(yaw), np.cos(tilt), np.sin(tilt)
+        poses = np.zeros(x.shape + (4, 4))
+        # rot_z(yaw) @ rot_x(tilt), as geometry.upright_probe_pose
+        poses[:, 0, :3] = np.stack([c, -s * ct, s * st], axis=-1)
+        poses[:, 1, :3] = np.stack([s, c * ct, -c * st], axis=-1)
+        poses[:, 2, :3] = np.stack([np.zeros_like(c), st, ct], axis=-1)
+        poses[:, :3, 3] = np.stack([x, y, self.surface_of(voxel_map).height(x, y)], axis=-1)
+        poses[:, 3, 3] = 1.0
+        return poses
 
     def _beam_samples(self, voxel_map: VoxelMap) -> tuple[np.ndarray, np.ndarray]:
         """Lateral offsets and depths of the samples of a predicted image: half a voxel apart,
@@ -340,11 +353,13 @@ class Planner:
         half_voxel = 0.5 * voxel_map.voxel_size
         return self._offsets(half_voxel), np.arange(0.0, self.geometry.depth, half_voxel)
 
-    def visible_voxels(self, voxel_map: VoxelMap, probe_pose: np.ndarray) -> np.ndarray:
-        """Sorted flat indices of the voxels an image at this pose would observe (up to obstacles)."""
+    def visible_voxels(self, voxel_map: VoxelMap, probe_poses: np.ndarray) -> np.ndarray:
+        """Sorted flat indices of the voxels that images at these poses (one 4×4 pose or a stack)
+        would observe, up to obstacles; one march with a shared scratch, no duplicates."""
+        poses = np.asarray(probe_poses, dtype=float).reshape(-1, 4, 4)
         offsets, depths = self._beam_samples(voxel_map)
-        found = np.empty(offsets.size * depths.size, dtype=np.int64)
-        _, count = _MapView(self, voxel_map).march(probe_pose[None], np.zeros(1, np.int64), offsets, depths, found)
+        found = np.empty(min(voxel_map.size, len(poses) * offsets.size * depths.size), dtype=np.int64)
+        _, count = _MapView(self, voxel_map).march(poses, np.arange(len(poses)), offsets, depths, found)
         return np.sort(found[:count])
 
     @staticmethod
@@ -383,14 +398,13 @@ class Planner:
             keep = self._in_workspace(xy[:, 0], xy[:, 1])
             anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
             gains = self._linear_step_gains(view, xy[keep], anchor.yaw, anchor_index)
-            poses = [self.surface_pose(px, py, anchor.yaw, voxel_map) for px, py in xy[keep]]
+            poses = self.surface_poses(xy[keep, 0], xy[keep, 1], anchor.yaw, voxel_map)
         else:
             tilts = steps * cfg.fan_step
             keep = np.abs(tilts) <= cfg.max_tilt + 1e-9
             anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
-            poses = [self.surface_pose(anchor.x, anchor.y, anchor.yaw, voxel_map, t) for t in tilts[keep]]
-            gains = self.step_gains(voxel_map, np.asarray(poses), anchor_index, view)
-        poses = np.asarray(poses)
+            poses = self.surface_poses(anchor.x, anchor.y, anchor.yaw, voxel_map, tilts[keep])
+            gains = self.step_gains(voxel_map, poses, anchor_index, view)
         useful = np.flatnonzero(gains > 0.0)
         if useful.size == 0:
             return poses[anchor_index:anchor_index + 1], 0.0
@@ -429,11 +443,9 @@ class Planner:
         # One image per voxel row, through the row centres: a plane on a voxel boundary would
         # leave it to rounding which of the two rows it marks.
         ys = voxel_map.axis_centers()[1][self._candidate_columns(voxel_map)[1]]
-        poses = []
-        for lane_index, x in enumerate(xs):
-            for y in (ys if lane_index % 2 == 0 else ys[::-1]):
-                poses.append(self.surface_pose(float(x), float(y), 0.0, voxel_map))
-        poses = np.asarray(poses)
+        lane_x = np.repeat(xs, len(ys))
+        lane_y = np.concatenate([ys if lane % 2 == 0 else ys[::-1] for lane in range(len(xs))])
+        poses = self.surface_poses(lane_x, lane_y, 0.0, voxel_map)
         return ScanPath(id=path_id, kind=PathKind.INITIAL, poses=poses, anchor=poses[0],
                         expected_gain=float(voxel_map.size),
                         description=f"initial scan: {lanes} linear sweeps of "

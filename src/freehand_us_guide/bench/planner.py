@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import platform
 import statistics
@@ -91,7 +92,8 @@ def run_voxel_size(voxel_size: float, simulator, geometry: ImageGeometry, decisi
         gains.append(round(path.expected_gain, 1))
         rig.scan(path.poses)
         previous = path.anchor[:2, 3]
-    result.update({"plan_ms": 1000.0 * statistics.median(times), "plan_ms_max": 1000.0 * max(times),
+    result.update({"plan_ms": 1000.0 * statistics.median(times), "plan_ms_min": 1000.0 * min(times),
+                   "plan_ms_max": 1000.0 * max(times),
                    "decisions": len(kinds), "kinds": kinds, "expected_gains": gains,
                    "coverage_final": voxel_map.coverage()})
     if ratios:
@@ -104,7 +106,7 @@ def main(argv: list[str]) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--voxel-sizes", default="0.001,0.002,0.005", help="m, comma separated")
     parser.add_argument("--decisions", type=int, default=4, help="guided decisions per voxel length")
-    parser.add_argument("--repeats", type=int, default=5, help="timed repeats of each decision")
+    parser.add_argument("--repeats", type=int, default=10, help="timed repeats of each decision")
     parser.add_argument("--phantom", type=pathlib.Path, default=None, help="phantom YAML (default: thesis)")
     parser.add_argument("--no-exhaustive", action="store_true", help="skip the quality ratio")
     args = parser.parse_args(argv)
@@ -113,27 +115,36 @@ def main(argv: list[str]) -> int:
 
     geometry = ImageGeometry()
     simulator = BModeSimulator(load_phantom(args.phantom or default_phantom()), geometry, RendererConfig())
-    summary: dict = {"machine": f"{platform.processor() or platform.machine()}, {_cores()} cores"}
+    summary: dict = {"machine": f"{_cpu_model()}, {_cores()} cores"}
     for voxel_size in (float(v) for v in args.voxel_sizes.split(",")):
         result = run_voxel_size(voxel_size, simulator, geometry, args.decisions, args.repeats,
                                 exhaustive=not args.no_exhaustive)
         print(json.dumps(result), flush=True)
         tag = f"{round(voxel_size * 1000)}mm"
         summary[f"plan_ms_{tag}"] = round(result["plan_ms"], 2)
+        summary[f"plan_ms_min_{tag}"] = round(result["plan_ms_min"], 2)
         if "quality_ratio" in result:
             summary[f"quality_ratio_{tag}"] = round(result["quality_ratio"], 4)
         summary[f"register_fps_{tag}"] = round(result["register_fps"], 1)
         summary[f"analyze_fps_{tag}"] = round(result["analyze_fps"], 1)
     if "register_fps_1mm" in summary:
         summary["analyze_fps"] = summary["analyze_fps_1mm"]
+    summary["load_average"] = round(os.getloadavg()[0], 2)
     summary["register_note"] = "register_fps: 459×394 frames already analysed; analysis excluded (analyze_fps)"
     print(json.dumps(summary))
     return 0
 
 
 def _cores() -> int:
-    import os
     return len(os.sched_getaffinity(0))
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
+            return next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.machine()
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ class AnalysisConfig:
     obstacle_max_thickness: float = 0.008   # m, area B must begin this close below A's start
     obstacle_max_depth: float = 0.05    # m, area A must start this shallow
     shadow_intensity: float = 12.0      # area B: mean intensity at most this
-    shadow_length: float = 0.005        # m of dark signal required below the bright run
+    shadow_length: float = 0.005        # m, area B: the dark run is at least this long
     weak_signal: float = 6.0            # local mean below this (outside shadows) is blurred
     weak_signal_window: int = 9         # pixels, box filter for the local mean
     grazing_angle: float = 1.0472       # rad (60°): boundaries met more obliquely are blurred

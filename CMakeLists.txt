@@ -67,4 +67,5 @@ if(CATKIN_ENABLE_TESTING)
   # --- end evaluation ---
   add_rostest(test/bad_inputs.test)
   add_rostest(test/guide_session.test)
+  add_rostest(test/rviz_screenshot.test)
 endif()

@@ -55,7 +55,7 @@ class CalculationNode:
         self.last_pose: np.ndarray | None = None
         self.coverage_log: list[tuple[float, float]] = []
         self.results_written = False
-        self.display = markers.GuideDisplay(self.frames)
+        self.display = markers.GuideDisplay(self.frames, self.probe.image)
         self.blurred_before_refine: int | None = None
 
         # Transforms are validated before they reach the buffer, so a bad pose is counted by reason

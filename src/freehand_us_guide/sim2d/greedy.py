@@ -161,22 +161,30 @@ class GreedySearch:
         """Distance (m) of every candidate from a pose: tip travel plus the rotation at the lever."""
         return np.abs(self.x - pose[0]) + self.config.rotation_lever * np.abs(self.theta - pose[1])
 
-    def run(self, scanner: Scanner) -> GreedyResult:
-        """Initial scan, then greedy steps until the known goal or no pose reveals min_gain pixels.
+    def run(self, scanner: Scanner, resume: GreedyResult | None = None,
+            min_gain: int | None = None) -> GreedyResult:
+        """Initial scan, then greedy steps until the known goal or no pose reveals ``min_gain``
+        (default: the config's) new pixels. With ``resume`` the search goes on from that result.
 
         After each image only the rays through pixels whose terms changed are rescored, and only
         while they can still reveal min_gain pixels: a ray's count of unknown pixels before a known
         obstacle never grows, since images only make pixels known."""
         cfg = self.config
-        state = np.full(self.grid.shape, voxel_state.UNKNOWN, dtype=np.uint8)
-        tips = tip_positions(self.grid, cfg.initial_step)
-        initial = np.stack([tips, np.full_like(tips, math.pi / 2.0)], axis=1)
-        result = GreedyResult(self.grid, state, initial)
-        self._acquire(scanner, result, tips, initial[:, 1], trace(self.grid, tips, initial[:, 1]))
+        min_gain = cfg.min_gain if min_gain is None else min_gain
+        check_range("min_gain", min_gain, 1, 10 ** 6)
+        if resume is None:
+            state = np.full(self.grid.shape, voxel_state.UNKNOWN, dtype=np.uint8)
+            tips = tip_positions(self.grid, cfg.initial_step)
+            initial = np.stack([tips, np.full_like(tips, math.pi / 2.0)], axis=1)
+            result = GreedyResult(self.grid, state, initial)
+            self._acquire(scanner, result, tips, initial[:, 1], trace(self.grid, tips, initial[:, 1]))
+            previous = None
+        else:
+            result, state = resume, resume.state
+            previous = result.poses[-1] if result.poses else None
         terms = self.pixel_terms(state)
         gain, new_pixels = self.ray_scores(terms)
-        alive = new_pixels >= cfg.min_gain
-        previous = None
+        alive = new_pixels >= min_gain
         while True:
             if result.known_fraction > cfg.known_goal:
                 result.stop_reason = f"known fraction above {cfg.known_goal:.0%}"
@@ -185,7 +193,7 @@ class GreedySearch:
                 result.stop_reason = f"step limit {cfg.max_steps}"
                 break
             if not alive.any():
-                result.stop_reason = f"no pose reveals {cfg.min_gain} new pixels"
+                result.stop_reason = f"no pose reveals {min_gain} new pixels"
                 break
             score = gain if previous is None else gain - cfg.continuity_weight * self.pose_distance(previous)
             best = int(np.argmax(np.where(alive, score, -np.inf)))
@@ -203,7 +211,7 @@ class GreedySearch:
             rays = self.rays_through(np.flatnonzero(changed[:-1]))
             rays = rays[alive[rays]]
             gain[rays], new_pixels[rays] = self.ray_scores(terms, rays)
-            alive[rays] = new_pixels[rays] >= cfg.min_gain
+            alive[rays] = new_pixels[rays] >= min_gain
         return result
 
     def _acquire(self, scanner: Scanner, result: GreedyResult, x, theta, traces) -> None:

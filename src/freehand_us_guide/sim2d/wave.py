@@ -124,14 +124,18 @@ def _leapfrog(coupling, bulk_half, half_loss, wall, source, dx, pressure):
             previous, current, following = current, following, previous
 
 
+def lowpass(signal: np.ndarray, config: WaveConfig) -> np.ndarray:
+    """DFT low-pass below ``cutoff``, per row: removes the grid's dispersive high frequencies."""
+    frequency = np.fft.fftfreq(signal.shape[-1], config.dt)
+    return np.real(np.fft.ifft(np.fft.fft(signal, axis=-1) * (np.abs(frequency) <= config.cutoff), axis=-1))
+
+
 def envelope(signal: np.ndarray, config: WaveConfig) -> np.ndarray:
-    """DFT low-pass below ``cutoff`` and the envelope (analytic-signal magnitude), per row."""
-    samples = signal.shape[-1]
-    spectrum = np.fft.fft(signal, axis=-1)
-    frequency = np.fft.fftfreq(samples, config.dt)
+    """Envelope of the low-passed signal: the magnitude of its analytic signal, per row."""
+    frequency = np.fft.fftfreq(signal.shape[-1], config.dt)
     keep = np.where((frequency > 0.0) & (frequency <= config.cutoff), 2.0, 0.0)
     keep[frequency == 0.0] = 1.0
-    return np.abs(np.fft.ifft(spectrum * keep, axis=-1))
+    return np.abs(np.fft.ifft(np.fft.fft(signal, axis=-1) * keep, axis=-1))
 
 
 def echo_times(config: WaveConfig, samples: int) -> np.ndarray:
@@ -221,8 +225,9 @@ class UltrasoundScanner:
         wall = np.where(np.isfinite(wall_distance), np.round(wall_distance / cfg.dx), nodes).astype(int)
         return density, wall, length
 
-    def lines(self, x: np.ndarray, theta: np.ndarray) -> tuple[BModeLine, np.ndarray]:
-        """B-mode lines of the beams and each beam's length inside the square."""
+    def echoes(self, x: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Echo pressure at the receiver (rays, samples) with the outgoing burst removed, the
+        transmitted envelope amplitude, and each beam's length inside the square."""
         density, wall, length = self.media(x, theta)
         samples = 2 * density.shape[1] + int(np.ceil(2.0 * self.config.burst_centre / self.config.dt)) + 8
         # One extra homogeneous beam: the outgoing burst as the receiver sees it, subtracted.
@@ -230,8 +235,12 @@ class UltrasoundScanner:
         wall = np.append(wall, density.shape[1])
         pressure = propagate(density, self.config, samples, wall)
         reference = pressure[-1]
-        transmitted = float(envelope(reference, self.config).max())
-        line = bmode_lines(pressure[:-1] - reference, transmitted, self.config)
+        return pressure[:-1] - reference, float(envelope(reference, self.config).max()), length
+
+    def lines(self, x: np.ndarray, theta: np.ndarray) -> tuple[BModeLine, np.ndarray]:
+        """B-mode lines of the beams and each beam's length inside the square."""
+        echo, transmitted, length = self.echoes(x, theta)
+        line = bmode_lines(echo, transmitted, self.config)
         line.amplitude[line.depth[None, :] > length[:, None]] = 0.0     # beyond the square
         return line, length
 

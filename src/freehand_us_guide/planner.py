@@ -131,17 +131,15 @@ class _Layer:
     """
 
     def __init__(self, fine_gain: np.ndarray, factor: int, pad: int):
-        padded = np.pad(fine_gain, pad)
-        for axis in (0, 1):
-            window = padded.copy()
+        values = np.pad(fine_gain, pad)
+        for _ in range(2):                   # along axis 0, then (transposed) along axis 1
+            window = values.copy()
             for shift in range(1, factor):
-                np.maximum(window[:-shift] if axis == 0 else window[:, :-shift],
-                           padded[shift:] if axis == 0 else padded[:, shift:],
-                           out=window[:-shift] if axis == 0 else window[:, :-shift])
-            padded = window
+                np.maximum(window[:-shift], values[shift:], out=window[:-shift])
+            values = window.T
         self.factor = factor
         self.pad = pad
-        self.padded = np.ascontiguousarray(padded)
+        self.padded = np.ascontiguousarray(values)
 
     @property
     def gain(self) -> np.ndarray:
@@ -184,7 +182,7 @@ class _MapView:
     def march(self, poses: np.ndarray, order: np.ndarray, offsets: np.ndarray, depths: np.ndarray,
               found: np.ndarray) -> tuple[np.ndarray, int]:
         """New-voxel gain of each pose, visiting poses in ``order`` and counting each voxel once."""
-        seen = self._planner.scratch(self.map.size)
+        seen = self._planner._scratch(self.map.size)
         return _march_poses(np.ascontiguousarray(poses, dtype=float), order, offsets, depths, self.map.state,
                             self.priority, self.top, self.table, self.map.origin, 1.0 / self.map.voxel_size,
                             seen, found)
@@ -203,7 +201,7 @@ class Planner:
         self.yaws = np.arange(0.0, math.pi - 1e-9, config.yaw_step)
         self._seen = np.zeros(0, dtype=np.bool_)
 
-    def scratch(self, size: int) -> np.ndarray:
+    def _scratch(self, size: int) -> np.ndarray:
         """A cleared bool array of ``size`` for marking seen voxels, reused across decisions
         (clearing it is cheaper than the page faults of a fresh one)."""
         if self._seen.size != size:

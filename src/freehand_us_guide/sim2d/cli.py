@@ -1,4 +1,4 @@
-"""``sim2d``: rerun the thesis's 2D studies (Chapter 3) and write their figures.
+"""sim2d: rerun the thesis's 2D studies (Chapter 3) and write their figures.
 
     sim2d [--world straight|ultrasound|both] [--out DIR] [--pixel-size M] [--frames N]
 """
@@ -15,7 +15,7 @@ import numpy as np
 from .. import voxel_state
 from .figures import write_envelope, write_sequence
 from .greedy import GreedyConfig, GreedyResult, GreedySearch
-from .wave import UltrasoundScanner, lowpass, echo_times
+from .wave import BModeLine, UltrasoundScanner, echo_times, lowpass
 from .worlds import WORLDS, StraightBeamScanner, World
 
 UNKNOWN_COLOUR = {"straight": "black", "ultrasound": "0.55"}
@@ -25,7 +25,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="sim2d", description=__doc__.splitlines()[0])
     parser.add_argument("--world", choices=("straight", "ultrasound", "both"), default="both")
     parser.add_argument("--out", type=pathlib.Path, default=None,
-                        help="output folder (default ./results/sim2d/<world>/)")
+                        help="output folder (default ./results/sim2d/<world>/; with --world both, "
+                             "OUT/<world>/)")
     parser.add_argument("--pixel-size", type=float, default=1e-4,
                         help="m, pixel and candidate spacing (default 1e-4, thesis §3.2)")
     parser.add_argument("--frames", type=int, default=2, help="intermediate steps drawn (default 2)")
@@ -57,10 +58,11 @@ def envelope_figure(scanner: UltrasoundScanner, out: pathlib.Path) -> pathlib.Pa
     x = np.array([0.5 * (strip.x_range[1] + target.center[0] + target.semi_axes[0])])
     theta = np.array([math.pi / 2.0])
     echo, _, _ = scanner.echoes(x, theta)
-    line, _ = scanner.lines(x, theta)
-    times = echo_times(scanner.config, echo.shape[1])
-    return write_envelope(times, echo[0], lowpass(echo, scanner.config)[0],
-                          type(line)(line.depth, line.amplitude[0]), out / "g_envelope.png")
+    line, length = scanner.lines(x, theta)
+    inside = line.depth <= length[0]
+    times = echo_times(scanner.config, echo.shape[1])[inside]
+    return write_envelope(times, echo[0][inside], lowpass(echo, scanner.config)[0][inside],
+                          BModeLine(line.depth[inside], line.amplitude[0][inside]), out / "g_envelope.png")
 
 
 def main(argv: list[str] | None = None) -> int:

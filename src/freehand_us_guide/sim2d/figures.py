@@ -1,5 +1,5 @@
 """PNG sequences of a 2D run, laid out like thesis Fig. 3-4 / 3-7: (a) initial state, (b) after
-the initial scan, (c…) intermediate steps, (e) final state, (f) the world, plus all panels in one
+the initial scan, (c) intermediate steps, (e) final state, (f) the world, plus all panels in one
 figure. Colours follow the thesis: target red, background white, unknown black (straight beam) or
 grey (ultrasound), obstacle yellow, the sensor a green rod on the top edge."""
 from __future__ import annotations
@@ -67,9 +67,9 @@ def write_sequence(result: GreedyResult, world: World, out: pathlib.Path, unknow
     panels = [("a_initial", result.state_after(0), None, "(a) initial state"),
               ("b_initial_scan", result.state_after(1), tuple(result.initial_poses[-1]),
                f"(b) after the initial scan ({len(result.initial_poses)} beams)")]
-    for letter, step in zip("cd" + "".join(chr(ord("g") + i) for i in range(20)), frame_steps(result, intermediate)):
-        panels.append((f"{letter}_step_{step:04d}", result.state_after(1 + step), result.poses[step - 1],
-                       f"({letter}) step {step}: θ = {math.degrees(result.poses[step - 1][1]):.0f}°"))
+    for step in frame_steps(result, intermediate):
+        panels.append((f"c_step_{step:04d}", result.state_after(1 + step), result.poses[step - 1],
+                       f"(c) step {step}: θ = {math.degrees(result.poses[step - 1][1]):.0f}°"))
     final_pose = result.poses[-1] if result.poses else None
     panels.append(("e_final", result.state, final_pose,
                    f"(e) final, step {result.steps}: {result.known_fraction:.1%} known"))

@@ -87,8 +87,12 @@ def propagate(density: np.ndarray, config: WaveConfig, samples: int, wall: np.nd
     rays, nodes = density.shape
     bulk = (np.full_like(density, config.bulk_modulus) if bulk_modulus is None
             else np.broadcast_to(np.asarray(bulk_modulus, dtype=float), density.shape))
-    bulk_half = 2.0 / (1.0 / bulk[:, 1:] + 1.0 / bulk[:, :-1])          # B at half nodes (harmonic)
     dt, dx = config.dt, config.dx
+    courant = float(np.sqrt(np.max(bulk / density))) * dt / dx
+    if courant > 1.0 + 1e-9:
+        raise ValueError(f"media along the beam: sound speed up to {courant * config.speed:.0f} m/s exceeds "
+                         f"the grid's c0 = Δx/Δt = {config.speed:.0f} m/s (Courant number {courant:.3f} > 1)")
+    bulk_half = 2.0 / (1.0 / bulk[:, 1:] + 1.0 / bulk[:, :-1])          # B at half nodes (harmonic)
     coupling = dt * dt / (density * dx * dx)
     beta = config.damping_factor * bulk / density if damping else np.zeros_like(density)
     half_loss = 0.5 * beta * dt                                           # ½βΔt of eq. 3.5

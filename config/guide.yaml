@@ -7,8 +7,11 @@ roi:                         # region of interest, an axis-aligned box in map (t
 analysis:                    # B-mode classification (thesis §4.2, §5.1.5; docs/image_analysis.md)
   inclusion_threshold: 60
   inclusion_window: 5
-  obstacle_intensity: 200
+  inclusion_mean: 45.0       # and the 15×15 mean above this (0: the thesis rule alone)
+  inclusion_mean_window: 15
+  obstacle_intensity: 150
   obstacle_min_thickness: 0.0004
+  obstacle_max_thickness: 0.008   # m, the bright echo may ring down this long before its shadow
   obstacle_max_depth: 0.05
   shadow_intensity: 12.0
   shadow_length: 0.005
@@ -21,7 +24,7 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   workspace_size: 0.1
   yaw_step: 0.10471975511965977   # 6°
   layers: [4, 2, 1]
-  keep: [48, 12]
+  keep: [256, 128]
   unknown_score: 1.0
   priority_score: 2.0
   obstacle_score: -100.0

@@ -36,13 +36,28 @@ def test_bright_layer_over_bright_tissue_is_not_an_obstacle():
 
 
 def test_inclusion_by_5x5_max_threshold():
+    thesis_rule = ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_mean=0.0))
     image = np.full((GEOMETRY.rows, GEOMETRY.columns), 20, np.uint8)
     image[200, 200] = 61
-    labels = ImageAnalyzer(GEOMETRY).analyze(image)
-    inclusion = labels.states == voxel_state.INCLUSION
+    inclusion = thesis_rule.analyze(image).states == voxel_state.INCLUSION
     assert inclusion.sum() == 25 and inclusion[198:203, 198:203].all()
     image[200, 200] = 60                   # not above the threshold
-    assert not (ImageAnalyzer(GEOMETRY).analyze(image).states == voxel_state.INCLUSION).any()
+    assert not (thesis_rule.analyze(image).states == voxel_state.INCLUSION).any()
+
+
+def test_bright_speckle_grains_are_not_inclusion_but_reflective_tissue_is():
+    image = speckle(seed=2)
+    grains = np.random.default_rng(5).integers(0, image.size, 400)
+    image.reshape(-1)[grains] = 90         # isolated bright grains in dark tissue
+    image[250:350, 100:200] = np.clip(speckle(seed=3, mean=110)[250:350, 100:200], 0, 255)
+    states = ImageAnalyzer(GEOMETRY).analyze(image).states
+    inclusion = states == voxel_state.INCLUSION
+    assert inclusion[258:342, 108:192].mean() > 0.99
+    outside = np.ones_like(inclusion)
+    outside[240:360, 90:210] = False
+    assert inclusion[outside].mean() < 0.002
+    thesis_rule = ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_mean=0.0)).analyze(image).states
+    assert (thesis_rule == voxel_state.INCLUSION)[outside].mean() > 0.05
 
 
 def test_weak_signal_is_blurred_but_known():

@@ -4,7 +4,8 @@
   after at most its ring-down, by a dark run (area B). Area A (the echo and its ring-down) is
   the obstacle; everything below it is its acoustic *shadow*: no evidence of anything, so it
   must not mark voxels known.
-- inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis).
+- inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis) and the local
+  mean is above a floor, which isolated bright speckle grains do not raise.
 - background: everything else that carries data.
 - blurred (see docs/image_analysis.md): observed but unreliable, either because the local
   signal is under a noise floor without a detected obstacle above (lost to attenuation), or
@@ -26,6 +27,8 @@ from .validation import check_range
 class AnalysisConfig:
     inclusion_threshold: int = 60       # 5×5 max above this is inclusion (thesis §5.1.5)
     inclusion_window: int = 5           # pixels
+    inclusion_mean: float = 45.0        # and the local mean above this (0: the thesis rule alone)
+    inclusion_mean_window: int = 15     # pixels (2.25 mm), box filter for that mean
     obstacle_intensity: int = 150       # area A starts at the first pixel this bright
     obstacle_min_thickness: float = 4.0e-4  # m, thinner areas A are speckle or specular lines
     obstacle_max_thickness: float = 0.008   # m, area B must begin this close below A's start
@@ -40,6 +43,8 @@ class AnalysisConfig:
     def validate(self) -> None:
         check_range("inclusion_threshold", self.inclusion_threshold, 1, 254)
         check_range("inclusion_window", self.inclusion_window, 1, 31)
+        check_range("inclusion_mean", self.inclusion_mean, 0.0, 255.0)
+        check_range("inclusion_mean_window", self.inclusion_mean_window, 1, 63)
         check_range("obstacle_intensity", self.obstacle_intensity, 1, 255)
         check_range("obstacle_min_thickness", self.obstacle_min_thickness, 0.0, 0.02)
         check_range("obstacle_max_thickness", self.obstacle_max_thickness, self.obstacle_min_thickness, 0.05)
@@ -86,6 +91,11 @@ class ImageAnalyzer:
         shadow, obstacle = self._obstacles(image)
         window = np.ones((cfg.inclusion_window, cfg.inclusion_window), np.uint8)
         inclusion = cv2.dilate(image, window) > cfg.inclusion_threshold
+        if cfg.inclusion_mean > 0.0:
+            # A speckle grain passes the 5×5 max alone; tissue that reflects throughout also
+            # raises the local mean (the thesis added row and column criteria for the same reason).
+            size = (cfg.inclusion_mean_window, cfg.inclusion_mean_window)
+            inclusion &= cv2.blur(image, size) > cfg.inclusion_mean
         states = np.where(inclusion, voxel_state.INCLUSION, voxel_state.BACKGROUND).astype(np.uint8)
         states[obstacle] = voxel_state.OBSTACLE
         states[shadow | ~self._valid] = voxel_state.UNKNOWN

@@ -167,8 +167,9 @@ class GreedySearch:
         (default: the config's) new pixels. With ``resume`` the search goes on from that result.
 
         After each image only the rays through pixels whose terms changed are rescored, and only
-        while they can still reveal min_gain pixels: a ray's count of unknown pixels before a known
-        obstacle never grows, since images only make pixels known."""
+        while they can still reveal min_gain pixels: images only make pixels known, so a ray's
+        count of unknown pixels before a known obstacle does not grow (unless a later ultrasound
+        line relabels a surface pixel; a ray dropped before that is not taken up again)."""
         cfg = self.config
         min_gain = cfg.min_gain if min_gain is None else min_gain
         check_range("min_gain", min_gain, 1, 10 ** 6)

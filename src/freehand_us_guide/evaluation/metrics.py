@@ -1,0 +1,296 @@
+"""How good a session was, measured against the phantom's ground truth (ROS-free).
+
+The reachable set is what any admissible probe pose could show: the planner's candidate space
+(the probe face centre anywhere in the workspace square on the skin, the planner's yaws, tilts
+about the contact line in fan steps up to the maximum tilt), each image seen as
+``simulation.bmode.visible_voxels`` sees it (a beam reaches every voxel up to and including its
+first obstacle sample, to the image depth). Voxels outside it cannot be known by any strategy,
+so coverage is scored against it. The under-obstacle region is every voxel with an obstacle
+voxel above it in its column of the true voxel states: what guidance has to look under.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import pathlib
+from dataclasses import dataclass
+from typing import Sequence
+
+import numba
+import numpy as np
+
+from .. import voxel_state
+from ..geometry import ImageGeometry, rot_x, rot_z
+from ..planner import PlannerConfig
+from ..simulation.phantom import Phantom
+from ..voxel_map import RoiConfig, VoxelMap
+
+# Bump when the reachable-set computation changes, so stale cache files are not reused.
+CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class AdmissiblePoses:
+    """The probe poses a strategy may ask for: the planner's candidate space."""
+
+    workspace_center: tuple = (0.0, 0.0)   # m
+    workspace_size: float = 0.1            # m, side of the square the face centre stays in
+    yaws: tuple = ()                       # rad, in-plane rotations about map z
+    tilts: tuple = (0.0,)                  # rad, about the probe's contact line (its x axis)
+
+    @classmethod
+    def from_planner(cls, config: PlannerConfig) -> "AdmissiblePoses":
+        """Yaws as ``Planner.yaws``; tilts as the steps of a fan sweep (``Planner.sweep``)."""
+        yaws = np.arange(0.0, math.pi - 1e-9, config.yaw_step)
+        steps = np.arange(-config.sweep_steps, config.sweep_steps + 1) * config.fan_step
+        tilts = steps[np.abs(steps) <= config.max_tilt + 1e-9]
+        return cls(tuple(map(float, config.workspace_center)), float(config.workspace_size),
+                   tuple(map(float, yaws)), tuple(map(float, tilts)))
+
+    def validate(self) -> None:
+        if self.workspace_size <= 0.0:
+            raise ValueError(f"workspace_size={self.workspace_size} must be > 0 m")
+        if not self.yaws or not self.tilts:
+            raise ValueError("yaws and tilts need at least one angle each")
+        if max(abs(t) for t in self.tilts) >= math.pi / 2:
+            raise ValueError("tilts must stay within (−π/2, π/2) rad: a probe tilted further leaves the skin")
+
+
+def _chords(poses: AdmissiblePoses, yaw: float, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For face centres c = centre + a·(cos, sin) + h·(−sin, cos) (h = ``offsets``), the range
+    [lo, hi] of a that keeps c inside the workspace square (lo > hi: none)."""
+    half = poses.workspace_size / 2.0
+    lo = np.full(offsets.shape, -np.inf)
+    hi = np.full(offsets.shape, np.inf)
+    # x − cx = a·cos − h·sin, y − cy = a·sin + h·cos; each must stay within ±half.
+    for along, across in ((math.cos(yaw), -math.sin(yaw)), (math.sin(yaw), math.cos(yaw))):
+        if abs(along) < 1e-12:
+            outside = np.abs(offsets * across) > half + 1e-12
+            lo[outside], hi[outside] = np.inf, -np.inf
+            continue
+        ends = np.stack([(-half - offsets * across) / along, (half - offsets * across) / along])
+        lo = np.maximum(lo, ends.min(axis=0))
+        hi = np.minimum(hi, ends.max(axis=0))
+    return lo, hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark_planes(obstacle, grid_origin, inv_cell, base, along, beam, offsets, lo, hi, step, samples,
+                 map_origin, inv_voxel, seen):
+    """Mark every voxel a beam of the image planes reaches. Plane k holds the elements
+    base + offsets[k]·across + s·along for s in [lo[k], hi[k]] (every ``step``); each beam takes
+    ``samples`` samples ``step`` apart along ``beam`` and stops after its first obstacle sample."""
+    gx, gy, gz = obstacle.shape
+    nx, ny, nz = seen.shape
+    bottom = map_origin[2]
+    for k in range(offsets.size):
+        count = int(math.floor((hi[k] - lo[k]) / step + 1e-9)) + 1
+        for e in range(count):
+            s = lo[k] + e * step
+            px = base[k, 0] + s * along[0]
+            py = base[k, 1] + s * along[1]
+            pz = base[k, 2] + s * along[2]
+            for r in range(samples):
+                x = px + r * step * beam[0]
+                y = py + r * step * beam[1]
+                z = pz + r * step * beam[2]
+                if z < bottom:
+                    break                      # beams only go down: nothing more in the map
+                cx = min(max(int(math.floor((x - grid_origin[0]) * inv_cell)), 0), gx - 1)
+                cy = min(max(int(math.floor((y - grid_origin[1]) * inv_cell)), 0), gy - 1)
+                cz = min(max(int(math.floor((z - grid_origin[2]) * inv_cell)), 0), gz - 1)
+                ix = int(math.floor((x - map_origin[0]) * inv_voxel))
+                iy = int(math.floor((y - map_origin[1]) * inv_voxel))
+                iz = int(math.floor((z - map_origin[2]) * inv_voxel))
+                if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz:
+                    seen[ix, iy, iz] = True
+                if obstacle[cx, cy, cz]:
+                    break
+
+
+def obstacle_grid(phantom: Phantom, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Obstacle material on the phantom's region grid of ``cell`` (bool) and the grid origin."""
+    volume = phantom.region_volume(cell)
+    is_obstacle = phantom.state_of_labels(phantom.region_materials) == voxel_state.OBSTACLE
+    return is_obstacle[volume.data], volume.origin
+
+
+def reachable_voxels(phantom: Phantom, voxel_map: VoxelMap, geometry: ImageGeometry, poses: AdmissiblePoses,
+                     obstacle_cell: float = 2.5e-4) -> np.ndarray:
+    """Voxels of the map seen from at least one admissible pose (bool, map shape).
+
+    Linear probes only (every beam runs straight down the probe). For each yaw and tilt the image
+    planes of all face centres in the workspace are swept half a voxel apart across the elevation;
+    the planes of centres along one line of the image form one long plane, sampled half a voxel
+    apart along it and along the beams, as ``visible_voxels`` samples a single image. Obstacle
+    material is looked up on the phantom's region grid of ``obstacle_cell`` (the renderer's).
+    """
+    if geometry.kind != "linear":
+        raise ValueError(f"reachable_voxels: image kind {geometry.kind!r} is not supported (linear only)")
+    poses.validate()
+    obstacle, grid_origin = obstacle_grid(phantom, obstacle_cell)
+    step = voxel_map.voxel_size / 2.0
+    samples = int(math.floor(geometry.depth / step + 1e-9)) + 1
+    half_width = geometry.width / 2.0
+    seen = np.zeros(voxel_map.shape, dtype=np.bool_)
+    centre = np.array([poses.workspace_center[0], poses.workspace_center[1], phantom.surface_z])
+    for yaw in poses.yaws:
+        along = rot_z(yaw)[:, 0]
+        across = rot_z(yaw)[:, 1]
+        reach = poses.workspace_size / 2.0 * (abs(math.sin(yaw)) + abs(math.cos(yaw)))
+        offsets = np.arange(-reach, reach + 1e-12, step)
+        lo, hi = _chords(poses, yaw, offsets)
+        keep = lo <= hi
+        offsets, lo, hi = offsets[keep], lo[keep] - half_width, hi[keep] + half_width
+        base = np.ascontiguousarray(centre + offsets[:, None] * across)
+        for tilt in poses.tilts:
+            beam = (rot_z(yaw) @ rot_x(tilt))[:, 2] * -1.0
+            _mark_planes(obstacle, grid_origin, 1.0 / obstacle_cell, base, along, beam, offsets, lo, hi, step,
+                         samples, voxel_map.origin, 1.0 / voxel_map.voxel_size, seen)
+    return seen
+
+
+def under_obstacles(states: np.ndarray) -> np.ndarray:
+    """Voxels that are not obstacle and have an obstacle voxel above them in their column
+    (index z grows upwards)."""
+    obstacle = states == voxel_state.OBSTACLE
+    above = np.flip(np.logical_or.accumulate(np.flip(obstacle, axis=2), axis=2), axis=2)
+    shadowed = np.zeros_like(obstacle)
+    shadowed[:, :, :-1] = above[:, :, 1:]
+    return shadowed & ~obstacle
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What the phantom holds on one voxel grid and what any strategy could see of it."""
+
+    states: np.ndarray          # true voxel states (uint8, map shape)
+    reachable: np.ndarray       # bool, seen from at least one admissible pose
+    under_obstacle: np.ndarray  # bool, below an obstacle in its column
+
+    def counts(self) -> dict[str, int]:
+        return {"voxels": int(self.states.size), "reachable": int(self.reachable.sum()),
+                "under_obstacle": int(self.under_obstacle.sum()),
+                "under_obstacle_reachable": int((self.under_obstacle & self.reachable).sum())}
+
+
+def _cache_key(phantom_spec: dict, roi: RoiConfig, geometry: ImageGeometry, poses: AdmissiblePoses,
+               obstacle_cell: float) -> str:
+    content = json.dumps({"version": CACHE_VERSION, "phantom": phantom_spec, "roi": dataclasses.asdict(roi),
+                          "geometry": dataclasses.asdict(geometry), "poses": dataclasses.asdict(poses),
+                          "obstacle_cell": obstacle_cell}, sort_keys=True, default=str)
+    return hashlib.sha256(content.encode()).hexdigest()[:20]
+
+
+def default_cache_dir() -> pathlib.Path:
+    """$XDG_CACHE_HOME/freehand_us_guide/reachable (~/.cache/... when unset)."""
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return pathlib.Path(root) / "freehand_us_guide" / "reachable"
+
+
+def ground_truth(phantom_spec: dict, roi: RoiConfig, geometry: ImageGeometry, poses: AdmissiblePoses,
+                 cache_dir: pathlib.Path | None = None, obstacle_cell: float = 2.5e-4) -> GroundTruth:
+    """Ground truth of ``phantom_spec`` (the phantom YAML's content) on the RoI's grid, read from
+    ``cache_dir`` when computed before for the same phantom, grid, probe and pose set."""
+    voxel_map = VoxelMap(roi)
+    path = None
+    if cache_dir is not None:
+        key = _cache_key(phantom_spec, roi, geometry, poses, obstacle_cell)
+        path = pathlib.Path(cache_dir) / f"{phantom_spec.get('name', 'phantom')}-{roi.voxel_size * 1000:g}mm-{key}.npz"
+        if path.exists():
+            with np.load(path, allow_pickle=False) as archive:
+                unpack = [np.unpackbits(archive[name], count=voxel_map.size).astype(bool).reshape(voxel_map.shape)
+                          for name in ("reachable", "under_obstacle")]
+                return GroundTruth(archive["states"].reshape(voxel_map.shape), *unpack)
+    phantom = Phantom.from_dict(phantom_spec)
+    states = phantom.voxel_states(voxel_map)
+    truth = GroundTruth(states, reachable_voxels(phantom, voxel_map, geometry, poses, obstacle_cell),
+                        under_obstacles(states))
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(path.stem + f".{os.getpid()}.tmp.npz")
+        np.savez_compressed(partial, states=states, reachable=np.packbits(truth.reachable.ravel()),
+                            under_obstacle=np.packbits(truth.under_obstacle.ravel()))
+        os.replace(partial, path)
+    return truth
+
+
+def _fraction(part: np.ndarray, whole: np.ndarray) -> float | None:
+    total = int(whole.sum())
+    return int((part & whole).sum()) / total if total else None
+
+
+def map_metrics(voxel_map: VoxelMap, truth: GroundTruth) -> dict:
+    """Coverage of one map against ground truth. Fractions are None where the region is empty
+    (a phantom without obstacles has no under-obstacle region)."""
+    if voxel_map.shape != truth.states.shape:
+        raise ValueError(f"map shape {voxel_map.shape} differs from the ground truth's {truth.states.shape}")
+    known = voxel_map.state != voxel_state.UNKNOWN
+    return {
+        "coverage": float(known.mean()),
+        "coverage_reachable": _fraction(known, truth.reachable),
+        "coverage_under_obstacles": _fraction(known, truth.under_obstacle),
+        "coverage_under_obstacles_reachable": _fraction(known, truth.under_obstacle & truth.reachable),
+        "known_unreachable": int((known & ~truth.reachable).sum()),
+        "blurred": int(voxel_map.blurred.sum()),
+    }
+
+
+def probe_travel(paths: Sequence[np.ndarray], start: np.ndarray) -> float:
+    """Metres the probe face centre moves through the planned waypoints of ``paths`` (each
+    (n, 4, 4), in the order suggested), starting at ``start`` (3,), with a straight move from
+    the end of one path to the start of the next, as the simulated operator moves."""
+    position = np.asarray(start, dtype=float)
+    total = 0.0
+    for poses in paths:
+        points = np.asarray(poses, dtype=float).reshape(-1, 4, 4)[:, :3, 3]
+        if len(points) == 0:
+            continue
+        total += float(np.linalg.norm(points[0] - position))
+        total += float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+        position = points[-1]
+    return total
+
+
+def value_after(curve: Sequence[float], actions: int) -> float:
+    """A curve's value after ``actions`` actions (curve[k − 1] holds it after k); a session that
+    stopped earlier keeps its last value."""
+    if actions < 1 or not curve:
+        raise ValueError(f"value_after: need actions >= 1 and a non-empty curve (actions={actions})")
+    return float(curve[min(actions, len(curve)) - 1])
+
+
+def session_metrics(summary: dict, snapshots: Sequence[VoxelMap], truth: GroundTruth,
+                    paths: Sequence[np.ndarray] | None, start: np.ndarray) -> dict:
+    """Every metric of one session: final map against ground truth, actions, travel, times, and
+    the coverage curves over the number of actions (one snapshot after each completed path, in
+    order). ``paths`` are the suggested paths' poses (None: travel unknown)."""
+    if not snapshots:
+        raise ValueError("session_metrics: no voxel map snapshot (no path was completed)")
+    final = map_metrics(snapshots[-1], truth)
+    curve = [map_metrics(snapshot, truth) for snapshot in snapshots]
+    records = summary.get("paths", [])
+    completed = [r for r in records if r.get("completed_at") is not None]
+    planning = [float(r.get("planning_time", 0.0)) for r in records if r.get("kind") != "INITIAL"]
+    return {
+        **final,
+        "actions": len(completed),
+        "actions_by_kind": {kind: sum(r["kind"] == kind for r in completed)
+                            for kind in sorted({r["kind"] for r in completed})},
+        "completed_by_operator": sum(r.get("completed_by") == "operator" for r in completed),
+        "probe_travel": None if paths is None else probe_travel(paths, start),
+        "session_time": float(summary.get("duration", 0.0)),
+        "planning_time": float(sum(planning)),
+        "planning_time_max": float(max(planning, default=0.0)),
+        "blurred_before_refine": summary.get("blurred_before_refine"),
+        "given_up_voxels": summary.get("given_up_voxels"),
+        "dropped_inputs": int(sum(summary.get("dropped_inputs", {}).values())),
+        "images_registered": summary.get("images_registered"),
+        "map_coverage_reported": summary.get("final_coverage"),
+        "curve_coverage_reachable": [c["coverage_reachable"] for c in curve],
+        "curve_coverage_under_obstacles": [c["coverage_under_obstacles"] for c in curve],
+        "curve_known_unreachable": [c["known_unreachable"] for c in curve],
+    }

@@ -146,7 +146,7 @@ class GreedySearch:
         """Per pixel, with a neutral sentinel appended: eq. 3.1 weight, known obstacle, unknown."""
         weights = np.append(self.weights(state).ravel(), 0.0).astype(np.float32)
         obstacle = np.append(state.ravel() == voxel_state.OBSTACLE, False)
-        unknown = np.append(state.ravel() == voxel_state.UNKNOWN, False).astype(np.float32)
+        unknown = np.append(state.ravel() == voxel_state.UNKNOWN, False)
         return weights, obstacle, unknown
 
     def ray_scores(self, terms: tuple, rays: np.ndarray | slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:

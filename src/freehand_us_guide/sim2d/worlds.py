@@ -60,19 +60,6 @@ class Ellipse:
     def contains(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
         return ((x - self.center[0]) / self.semi_axes[0]) ** 2 + ((z - self.center[1]) / self.semi_axes[1]) ** 2 <= 1.0
 
-    def chord(self, origin: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distances along rays (origin + s·direction, shapes (n, 2)) where each enters and leaves;
-        NaN where a ray misses."""
-        scale = np.asarray(self.semi_axes)
-        p = (origin - np.asarray(self.center)) / scale
-        d = direction / scale
-        a = np.sum(d * d, axis=1)
-        b = 2.0 * np.sum(p * d, axis=1)
-        c = np.sum(p * p, axis=1) - 1.0
-        disc = b * b - 4.0 * a * c
-        root = np.sqrt(np.where(disc > 0.0, disc, np.nan))
-        return (-b - root) / (2.0 * a), (-b + root) / (2.0 * a)
-
 
 @dataclass(frozen=True)
 class Rectangle:
@@ -122,10 +109,6 @@ class World:
         state[self.target.contains(x, z)] = voxel_state.INCLUSION
         state[self.obstacle.contains(x, z)] = voxel_state.OBSTACLE
         return state
-
-    def with_pixel_size(self, pixel_size: float) -> "World":
-        return World(self.name, self.target, self.obstacle, Grid(self.grid.width, pixel_size),
-                     self.target_density_ratio)
 
 
 def straight_world(pixel_size: float = 1e-4) -> World:

@@ -7,6 +7,8 @@ confirms the path as an operator would press Enter.
 """
 from __future__ import annotations
 
+import threading
+
 import rospy
 import tf2_ros
 from std_srvs.srv import Trigger
@@ -44,25 +46,32 @@ class OperatorNode:
         self.finished_since: float | None = None
         self.confirmed: set[int] = set()
         self.confirm = rospy.ServiceProxy("guide/confirm_path", Trigger)
+        # The path callback and the timer run in different threads; the operator model is not
+        # thread-safe (a new path swapped in mid-query once killed the timer thread).
+        self.lock = threading.Lock()
         rospy.Subscriber("guide/scan_path", ScanPathMsg, self._on_path, queue_size=5)
 
     def _on_path(self, message: ScanPathMsg) -> None:
         if message.id == self.path_id or len(message.poses) == 0:
             return
-        self.path_id, self.finished_since = message.id, None
-        self.operator.follow(msg_to_scan_path(message), rospy.get_time())
+        with self.lock:
+            self.path_id, self.finished_since = message.id, None
+            self.operator.follow(msg_to_scan_path(message), rospy.get_time())
         rospy.loginfo(f"operator: following path {message.id}: {message.description}")
 
     def _tick(self, _event) -> None:
         now = rospy.Time.now()
         t = now.to_sec()
         frames = self.probe.frames
-        camera = self.operator.tracked_pose(t) @ self.camera_from_probe
+        with self.lock:
+            camera = self.operator.tracked_pose(t) @ self.camera_from_probe
+            true_pose = self.operator.true_pose(t)
+            finished = self.operator.finished(t)
         self.broadcaster.sendTransform([
             matrix_to_transform(camera, frames.map, frames.camera, now),
-            matrix_to_transform(self.operator.true_pose(t), frames.map, self.true_frame, now),
+            matrix_to_transform(true_pose, frames.map, self.true_frame, now),
         ])
-        if self.path_id is None or self.path_id in self.confirmed or not self.operator.finished(t):
+        if self.path_id is None or self.path_id in self.confirmed or not finished:
             return
         self.finished_since = self.finished_since or t
         if t - self.finished_since >= self.confirm_delay:

@@ -48,7 +48,11 @@ class SimulationNode:
         if stamp <= self.last_stamp:
             return                      # no new pose since the last frame
         self.last_stamp = stamp
-        image = self.simulator.render(transform_to_matrix(transform.transform))
+        try:
+            image = self.simulator.render(transform_to_matrix(transform.transform))
+        except ValueError as error:     # a NaN or absurd pose: skip the frame, keep the timer alive
+            rospy.logwarn_throttle(2.0, f"simulation_node: no image for pose at {stamp.to_sec():.3f}: {error}")
+            return
         self.publisher.publish(array_to_image(image, self.probe.frames.image, stamp))
         self.frames += 1
 

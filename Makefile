@@ -41,7 +41,7 @@ deps:
 # tools walking the package (roslaunch, rosrun, rostest) never loop back into ws/ itself.
 PKG_LINK := $(WS)/src/freehand_us_guide
 build:
-	@mkdir -p $(PKG_LINK) && touch $(WS)/CATKIN_IGNORE   # CATKIN_IGNORE keeps catkin_lint out of ws/
+	@mkdir -p $(PKG_LINK) results && touch $(WS)/CATKIN_IGNORE results/CATKIN_IGNORE   # keep catkin_lint out
 	@find $(PKG_LINK) -maxdepth 1 -type l -delete
 	@for entry in $$(ls -A $(CURDIR)); do \
 	  case $$entry in ws|results|.git|.venv) ;; *) ln -sfn $(CURDIR)/$$entry $(PKG_LINK)/$$entry ;; esac; \

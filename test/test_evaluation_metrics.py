@@ -118,8 +118,22 @@ def test_map_metrics_counts_known_voxels_inside_each_region():
     assert result["coverage_reachable"] == pytest.approx(35 / 40)
     assert result["coverage_under_obstacles"] == pytest.approx(5 / 10)
     assert result["coverage_under_obstacles_reachable"] == pytest.approx(5 / 10)
-    assert result["known_unreachable"] == 1
+    assert result["known_unreachable"] == 1 and result["known_unreachable_obstacle"] == 0
     assert result["blurred"] == 2
+    # Truth is all background: no inclusion or obstacle label is right, none is there to find.
+    assert result["inclusion_precision"] == 0.0 and result["inclusion_recall"] is None
+    assert result["obstacle_precision"] == 0.0 and result["obstacle_recall"] is None
+
+
+def test_label_precision_and_recall_against_true_states():
+    voxel_map = small_map()
+    truth = truth_of(voxel_map.shape)
+    truth.states[0, :, :] = voxel_state.OBSTACLE      # 10 true obstacle voxels
+    voxel_map.state[0, :2, :] = voxel_state.OBSTACLE  # 4 found
+    voxel_map.state[1, 0, :] = voxel_state.OBSTACLE   # 2 false
+    result = metrics.map_metrics(voxel_map, truth)
+    assert result["obstacle_precision"] == pytest.approx(4 / 6) and result["obstacle_recall"] == pytest.approx(0.4)
+    assert result["inclusion_precision"] is None
 
 
 def test_map_metrics_without_obstacles_has_no_under_obstacle_coverage():

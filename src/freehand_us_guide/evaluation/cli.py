@@ -61,6 +61,8 @@ def _parser() -> argparse.ArgumentParser:
                         "results markers) and the plots into the folder of the same name")
     parser.add_argument("--rerun", action="store_true", help="repeat runs that succeeded before")
     parser.add_argument("--report-only", action="store_true", help="no sessions: rebuild the report from runs.json")
+    parser.add_argument("--rescore", action="store_true",
+                        help="with --report-only: score the successful runs again from their folders first")
     return parser
 
 
@@ -68,6 +70,26 @@ def _save(path: pathlib.Path, records: dict) -> None:
     partial = path.with_suffix(".json.tmp")
     partial.write_text(json.dumps(records, indent=1))
     os.replace(partial, path)
+
+
+def _rescore(records: dict, args) -> None:
+    """Metrics of every successful run again from its folder (after a change of the metrics)."""
+    from . import runner
+
+    package = runner.package_dir()
+    for record in records.values():
+        if record["status"] != "ok":
+            continue
+        spec = runner.RunSpec(record["phantom"], record["phantom_path"], record["strategy"], record["voxel_size"],
+                              record["seed"])
+        config = runner.RunnerConfig(
+            simulation_config=record.get("simulation_config") or str(package / "config/simulation_evaluation.yaml"),
+            guide_config=record.get("guide_config") or str(package / "config/guide.yaml"),
+            probe_config=str(package / "config/probe.yaml"), cache_dir=args.cache_dir)
+        try:
+            record["metrics"] = runner.score_run(spec, pathlib.Path(record["run_dir"]), config)
+        except (OSError, ValueError, KeyError) as error:
+            print(f"evaluate: {record['key']}: not rescored ({type(error).__name__}: {error})", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
     if not records:
         print(f"evaluate: no runs in {runs_path}", file=sys.stderr)
         return 1
+    if args.report_only and args.rescore:
+        _rescore(records, args)
+        _save(runs_path, records)
     from . import report
 
     written = report.write_report(list(records.values()), out / "report.md", out / "plots")

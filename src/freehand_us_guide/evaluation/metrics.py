@@ -235,8 +235,21 @@ def map_metrics(voxel_map: VoxelMap, truth: GroundTruth) -> dict:
         "coverage_under_obstacles": _fraction(known, truth.under_obstacle),
         "coverage_under_obstacles_reachable": _fraction(known, truth.under_obstacle & truth.reachable),
         "known_unreachable": int((known & ~truth.reachable).sum()),
+        # Of those, true obstacle voxels (an obstacle's interior labelled from its echo's ring-down).
+        "known_unreachable_obstacle": int((known & ~truth.reachable & (truth.states == voxel_state.OBSTACLE)).sum()),
         "blurred": int(voxel_map.blurred.sum()),
+        **{f"{name}_{kind}": value
+           for name, state in (("inclusion", voxel_state.INCLUSION), ("obstacle", voxel_state.OBSTACLE))
+           for kind, value in zip(("precision", "recall"), _agreement(voxel_map.state, truth.states, state))},
     }
+
+
+def _agreement(mapped: np.ndarray, true: np.ndarray, state: int) -> tuple[float | None, float | None]:
+    """Precision (labelled ``state`` and truly so / labelled) and recall (/ truly so) of a label."""
+    labelled, actual = mapped == state, true == state
+    hits = int((labelled & actual).sum())
+    return (hits / int(labelled.sum()) if labelled.any() else None,
+            hits / int(actual.sum()) if actual.any() else None)
 
 
 def probe_travel(paths: Sequence[np.ndarray], start: np.ndarray) -> float:

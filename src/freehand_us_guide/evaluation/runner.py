@@ -116,11 +116,12 @@ def watch(run_dir: str) -> int:
         time.sleep(0.5)
 
 
-def _stop(process: subprocess.Popen) -> None:
-    """SIGINT (roslaunch stops its nodes), then kill the process group it leads if it hangs."""
+def _stop(process: subprocess.Popen, signal_number: int = signal.SIGINT) -> None:
+    """SIGINT (roslaunch and roscore stop their nodes), then kill the process group it leads if it
+    hangs."""
     if process.poll() is not None:
         return
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signal_number)
     try:
         process.wait(timeout=STOP_TIMEOUT)
     except subprocess.TimeoutExpired:
@@ -181,7 +182,7 @@ def _launch(spec: RunSpec, run_dir: pathlib.Path, config: RunnerConfig) -> tuple
                     break
                 time.sleep(1.0)
         finally:
-            _stop(watcher)
+            _stop(watcher, signal.SIGTERM)     # a plain Python process: SIGINT may be ignored in background
             _stop(launch)
             _stop(master)
     return status, reason, time.monotonic() - started
@@ -216,6 +217,19 @@ def score_run(spec: RunSpec, run_dir: pathlib.Path, config: RunnerConfig) -> dic
     return result
 
 
+def _commit() -> str | None:
+    """The package's git commit (plus '+modified' for a dirty tree), to trace a run to its code."""
+    try:
+        folder = pathlib.Path(__file__).resolve().parent
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=folder, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=folder,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return head + ("+modified" if dirty else "")
+
+
 def run(spec: RunSpec, out_dir: pathlib.Path, config: RunnerConfig) -> dict:
     """One run, launched and scored; the record says why when it failed."""
     run_dir = (out_dir / "runs" / spec.key).resolve()
@@ -223,7 +237,8 @@ def run(spec: RunSpec, out_dir: pathlib.Path, config: RunnerConfig) -> dict:
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
     record = {"key": spec.key, **asdict(spec), "status": "failed", "reason": None, "wall_time": None,
-              "run_dir": str(run_dir), "metrics": None, "finished_at": None}
+              "run_dir": str(run_dir), "metrics": None, "finished_at": None, "commit": _commit(),
+              "simulation_config": config.simulation_config, "guide_config": config.guide_config}
     try:
         status, reason, wall = _launch(spec, run_dir, config)
         record.update(status=status, reason=reason, wall_time=wall)

@@ -1,0 +1,68 @@
+"""The short evaluation: one phantom, one seed, 5 mm, through the real launch file.
+
+Needs a built, sourced workspace and a few minutes, so the unit-test run skips it; run it with
+FREEHAND_US_GUIDE_INTEGRATION=1 /usr/bin/python3 -m pytest test/integration -q -p no:cacheprovider
+"""
+import json
+import os
+import pathlib
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.skipif(os.environ.get("FREEHAND_US_GUIDE_INTEGRATION") != "1",
+                                reason="integration test: set FREEHAND_US_GUIDE_INTEGRATION=1 in a sourced workspace")
+
+KEY = "thesis-guided-5mm-seed1"
+
+
+@pytest.fixture(scope="module")
+def evaluation(tmp_path_factory):
+    from freehand_us_guide.evaluation import cli
+
+    folder = tmp_path_factory.mktemp("evaluation")
+    argv = ["--phantoms", "thesis", "--strategies", "guided", "--voxel-sizes", "0.005", "--seeds", "1",
+            "--out", str(folder / "out"), "--cache-dir", str(folder / "cache"), "--timeout", "600"]
+    assert cli.main(argv) == 0
+    records = json.loads((folder / "out" / "runs.json").read_text())
+    return folder, records
+
+
+def test_the_session_completes_and_is_scored(evaluation):
+    folder, records = evaluation
+    record = records[KEY]
+    assert record["status"] == "ok", record["reason"]
+    m = record["metrics"]
+    assert m["phase"] == "DONE" and m["actions"] >= 2
+    assert m["coverage"] == pytest.approx(m["map_coverage_reported"])
+    assert (folder / "out" / "report.md").read_text().count("| thesis | 5 | guided | 1/1 |") == 1
+
+
+def test_coverage_is_a_fraction_that_never_decreases(evaluation):
+    _, records = evaluation
+    m = records[KEY]["metrics"]
+    for key in ("curve_coverage_reachable", "curve_coverage_under_obstacles"):
+        curve = np.asarray(m[key], dtype=float)
+        assert len(curve) == m["actions"]
+        assert ((curve >= 0.0) & (curve <= 1.0)).all()
+        assert (np.diff(curve) >= 0.0).all(), f"{key} decreased: {curve}"
+    assert m["curve_coverage_reachable"][-1] == m["coverage_reachable"]
+
+
+def test_the_reachable_set_holds_every_covered_voxel(evaluation):
+    from freehand_us_guide import voxel_state
+    from freehand_us_guide.evaluation import runner
+
+    _, records = evaluation
+    record = records[KEY]
+    spec = runner.RunSpec(record["phantom"], record["phantom_path"], record["strategy"], record["voxel_size"],
+                          record["seed"])
+    package = runner.package_dir()
+    config = runner.RunnerConfig(str(package / "config/simulation_evaluation.yaml"),
+                                 str(package / "config/guide.yaml"), str(package / "config/probe.yaml"),
+                                 cache_dir=str(pathlib.Path(record["run_dir"]).parents[2] / "cache"))
+    truth = runner.ground_truth_for(spec, config)
+    for snapshot in runner.load_snapshots(pathlib.Path(record["run_dir"])):
+        covered = snapshot.state != voxel_state.UNKNOWN
+        assert not (covered & ~truth.reachable).any()
+    assert record["metrics"]["curve_known_unreachable"] == [0] * record["metrics"]["actions"]

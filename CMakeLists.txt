@@ -61,10 +61,13 @@ if(CATKIN_ENABLE_TESTING)
   # Unit tests of the ROS-free core run under pytest; catkin_test_results counts its JUnit file.
   set(PYTEST_XML ${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/pytest-unit.xml)
   catkin_run_tests_target(pytest unit pytest-unit.xml
-    COMMAND "/usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test -q -p no:cacheprovider --junitxml=${PYTEST_XML}"
+    COMMAND "/usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test -q -p no:cacheprovider --ignore=${PROJECT_SOURCE_DIR}/test/integration --junitxml=${PYTEST_XML}"
     WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
-  # --- evaluation (closed-loop sessions) ---
-  # --- end evaluation ---
+  # The short closed-loop evaluation: a whole simulated session through guide.launch, scored.
+  set(EVALUATION_XML ${CATKIN_TEST_RESULTS_DIR}/${PROJECT_NAME}/pytest-evaluation.xml)
+  catkin_run_tests_target(pytest evaluation pytest-evaluation.xml
+    COMMAND "env FREEHAND_US_GUIDE_INTEGRATION=1 /usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test/integration -q -p no:cacheprovider --junitxml=${EVALUATION_XML}"
+    WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
   add_rostest(test/bad_inputs.test)
   add_rostest(test/guide_session.test)
   add_rostest(test/rviz_screenshot.test)

@@ -42,9 +42,11 @@ deps:
 PKG_LINK := $(WS)/src/freehand_us_guide
 build:
 	@mkdir -p $(PKG_LINK) results && touch $(WS)/CATKIN_IGNORE results/CATKIN_IGNORE   # keep catkin_lint out
-	@find $(PKG_LINK) -maxdepth 1 -type l -delete
+	@find $(PKG_LINK) -maxdepth 1 -xtype l -delete   # links whose entry left the repository
 	@for entry in $$(ls -A $(CURDIR)); do \
-	  case $$entry in ws|results|.git|.venv) ;; *) ln -sfn $(CURDIR)/$$entry $(PKG_LINK)/$$entry ;; esac; \
+	  case $$entry in ws|results|.git|.venv) ;; \
+	    *) [ "$$(readlink $(PKG_LINK)/$$entry)" = "$(CURDIR)/$$entry" ] || ln -sfn $(CURDIR)/$$entry $(PKG_LINK)/$$entry ;; \
+	  esac; \
 	done
 	@fresh=$$([ -d $(WS)/devel/lib/python3/dist-packages ] || echo yes); \
 	catkin_make -C $(WS) -j$(JOBS) -DCMAKE_BUILD_TYPE=Release -DPYTHON_EXECUTABLE=$(PYTHON) \

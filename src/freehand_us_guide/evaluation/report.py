@@ -4,6 +4,7 @@ JSON."""
 from __future__ import annotations
 
 import pathlib
+import re
 import shutil
 from collections import defaultdict
 
@@ -117,10 +118,15 @@ def under_obstacle_goal(records: list[dict]) -> str:
 
 
 def failures(records: list[dict]) -> str:
-    lines = [f"- {r['key']}: {r['reason']}" for r in records if r["status"] != "ok"]
-    lines += [f"- {r['key']} (succeeded on a later attempt) earlier: {reason}"
+    lines = [f"- {r['key']}: {_plain(r['reason'])}" for r in records if r["status"] != "ok"]
+    lines += [f"- {r['key']} (succeeded on a later attempt) earlier: {_plain(reason)}"
               for r in records for reason in r.get("previous_failures", [])]
     return "\n".join(lines) if lines else "None."
+
+
+def _plain(text: str | None) -> str:
+    """Without terminal colour codes (older records kept roslaunch's)."""
+    return re.sub(r"\x1b\[[0-9;]*m", "", text or "")
 
 
 def plot_curves(records: list[dict], folder: pathlib.Path) -> list[pathlib.Path]:
@@ -163,7 +169,11 @@ def plot_curves(records: list[dict], folder: pathlib.Path) -> list[pathlib.Path]
 
 def report_text(records: list[dict], plots: list[pathlib.Path], relative_to: pathlib.Path) -> str:
     images = "\n".join(f"![{p.stem}]({p.relative_to(relative_to).as_posix()})" for p in plots)
+    commits = sorted({r.get("commit") or "not recorded" for r in records})
+    configs = sorted({pathlib.Path(r["simulation_config"]).name for r in records if r.get("simulation_config")})
     return "\n\n".join([
+        f"{len(records)} runs ({sum(r['status'] == 'ok' for r in records)} ok); code at commit(s) "
+        f"{', '.join(commits)}; simulation config {', '.join(configs) or 'not recorded'}.",
         "### Results (median, min–max over seeds)", results_table(records),
         "### Goal: guided ≥ 99 % of the reachable voxels at 1 and 2 mm (thesis phantom)", coverage_goal(records),
         "### Goal: more under-obstacle coverage than raster after the same number of actions",

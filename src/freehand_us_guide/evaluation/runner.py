@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import re
 import shutil
 import signal
 import subprocess
@@ -137,8 +138,13 @@ def _died(log_path: pathlib.Path) -> str | None:
         return None
     for line in text.splitlines():
         if "process has died" in line:
-            return line.strip()
+            return strip_colours(line).strip()
     return None
+
+
+def strip_colours(text: str) -> str:
+    """Text without the terminal colour codes roslaunch writes."""
+    return re.sub(r"\x1b\[[0-9;]*m", "", text)
 
 
 def _launch(spec: RunSpec, run_dir: pathlib.Path, config: RunnerConfig) -> tuple[str, str | None, float]:

@@ -24,6 +24,8 @@ def test_raster_sweeps_cross_the_workspace_both_ways_then_stop():
     assert all(s[0] == pytest.approx(0.1) and s[1] == 0 for s in spans[5:])
     lanes_x = sorted(p.poses[0, 0, 3] for p in paths[:5])
     np.testing.assert_allclose(np.diff(lanes_x), 0.02)
+    directions = [np.sign(p.poses[-1, 1, 3] - p.poses[0, 1, 3]) for p in paths[:5]]
+    assert directions == [1, -1, 1, -1, 1]                    # back and forth, no empty return transits
 
 
 def test_random_is_reproducible_under_a_seed():

@@ -44,9 +44,11 @@ class Raster:
         cx, cy = cfg.workspace_center
         offsets = (np.arange(lanes) - (lanes - 1) / 2.0) * cfg.workspace_size / lanes
         half = cfg.workspace_size / 2.0
-        # (start xy, end xy, yaw): yaw 0 images along x and sweeps along y, yaw 90° the reverse.
-        self.lanes = [((cx + o, cy - half), (cx + o, cy + half), 0.0) for o in offsets]
-        self.lanes += [((cx - half, cy + o), (cx + half, cy + o), math.pi / 2) for o in offsets]
+        # (start xy, end xy, yaw): yaw 0 images along x and sweeps along y, yaw 90° the reverse;
+        # lanes alternate direction, as a person mowing a lawn would.
+        flip = [1.0 if i % 2 == 0 else -1.0 for i in range(lanes)]
+        self.lanes = [((cx + o, cy - f * half), (cx + o, cy + f * half), 0.0) for o, f in zip(offsets, flip)]
+        self.lanes += [((cx - f * half, cy + o), (cx + f * half, cy + o), math.pi / 2) for o, f in zip(offsets, flip)]
         self.done = 0
 
     def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None) -> ScanPath | None:

@@ -88,9 +88,9 @@ def watch(run_dir: str) -> int:
     from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 
     from ..ros.conversions import msg_to_scan_path
-    from ..ros.demo import _wait_for_master
+    from ..ros.demo import wait_for_master
 
-    if not _wait_for_master(60.0):
+    if not wait_for_master(60.0):
         return 1
     rospy.init_node("evaluation_watch", anonymous=True, disable_signals=True)
     paths: dict[int, np.ndarray] = {}
@@ -149,9 +149,9 @@ def strip_colours(text: str) -> str:
 
 def _launch(spec: RunSpec, run_dir: pathlib.Path, config: RunnerConfig) -> tuple[str, str | None, float]:
     """Run one session; (status, reason, wall seconds)."""
-    from ..ros.demo import _free_port
+    from ..ros.demo import free_port
 
-    port = _free_port()
+    port = free_port()
     env = dict(os.environ, ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_HOME=str(run_dir / "ros_home"))
     command = ["roslaunch", "--wait", "freehand_us_guide", "guide.launch", "rviz:=false",
                f"voxel_size:={spec.voxel_size}", f"results_dir:={run_dir}", f"strategy:={spec.strategy}",

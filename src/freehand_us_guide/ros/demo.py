@@ -16,7 +16,8 @@ import sys
 import time
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on now (for a private ROS master)."""
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     os.makedirs(args.results, exist_ok=True)
-    os.environ["ROS_MASTER_URI"] = f"http://127.0.0.1:{_free_port()}"
+    os.environ["ROS_MASTER_URI"] = f"http://127.0.0.1:{free_port()}"
     os.environ.setdefault("ROS_HOME", os.path.join(args.results, "ros_home"))
     command = ["roslaunch", "--wait", "freehand_us_guide", "guide.launch", "rviz:=false",
                f"voxel_size:={args.voxel_size}", f"seed:={args.seed}", f"results_dir:={args.results}",
@@ -57,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
                         process.kill()
 
 
-def _wait_for_master(timeout: float) -> bool:
+def wait_for_master(timeout: float) -> bool:
+    """True once the ROS master at ROS_MASTER_URI answers, False after ``timeout`` seconds."""
     import rosgraph
 
     deadline = time.monotonic() + timeout
@@ -72,7 +74,7 @@ def _watch(args, launch: subprocess.Popen) -> int:
     import rospy
     from freehand_us_guide.msg import GuideStatus
 
-    if not _wait_for_master(30.0):
+    if not wait_for_master(30.0):
         print("demo: the ROS master did not start within 30 s", file=sys.stderr)
         return 1
     rospy.init_node("demo", anonymous=True, disable_signals=True)

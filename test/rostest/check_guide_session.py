@@ -1,5 +1,8 @@
 #!/usr/bin/python3
 """rostest driver: a simulated session runs to DONE with images at rate and rising coverage."""
+import json
+import os
+import shutil
 import unittest
 
 import rospy
@@ -11,6 +14,8 @@ from freehand_us_guide.msg import GuideStatus, ScanPath
 
 class GuideSessionTest(unittest.TestCase):
     def setUp(self):
+        self.results = rospy.get_param("~results_dir")
+        shutil.rmtree(self.results, ignore_errors=True)   # a previous run's files prove nothing
         self.stamps, self.statuses, self.paths = [], [], {}
         rospy.Subscriber("/us/image", Image, lambda m: self.stamps.append(rospy.get_time()), queue_size=100)
         rospy.Subscriber("/guide/status", GuideStatus, self.statuses.append, queue_size=100)
@@ -44,6 +49,19 @@ class GuideSessionTest(unittest.TestCase):
         kinds = {p.kind for p in self.paths.values()}
         self.assertIn(ScanPath.INITIAL, kinds)
         self.assertTrue(kinds & {ScanPath.LINEAR, ScanPath.FAN}, f"no guided sweep among kinds {kinds}")
+        # Results and one voxel map snapshot per completed path, for reconstruction or resuming.
+        summary_path = os.path.join(self.results, "summary.json")
+        deadline = rospy.get_time() + 10.0
+        while not os.path.exists(summary_path) and rospy.get_time() < deadline:
+            rospy.sleep(0.2)
+        with open(summary_path, encoding="utf-8") as stream:
+            summary = json.load(stream)
+        self.assertEqual(summary["phase"], "DONE")
+        self.assertAlmostEqual(summary["final_coverage"], final.coverage, delta=0.01)
+        self.assertEqual(len(summary["paths"]), final.paths_suggested)
+        self.assertTrue(os.path.exists(os.path.join(self.results, "coverage.png")))
+        snapshots = sorted(os.listdir(os.path.join(self.results, "maps")))
+        self.assertEqual(len(snapshots), final.paths_completed, snapshots)
         for path in self.paths.values():
             for pose in path.poses:
                 q = pose.orientation

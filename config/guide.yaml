@@ -35,7 +35,7 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   min_gain: 10.0
   initial_overlap: 0.1
 session:
-  coverage_threshold: 0.96
+  coverage_threshold: 1.0   # 1.0: guide until no sweep reveals planner/min_gain voxels (thesis: 0.96)
   strategy: guided           # guided | single_resolution | raster | random | initial_only (baselines)
   seed: 0                    # random baseline only
   max_paths: 40

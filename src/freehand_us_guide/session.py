@@ -27,7 +27,10 @@ class Phase(str, Enum):
 
 @dataclass(frozen=True)
 class SessionConfig:
-    coverage_threshold: float = 0.96     # known fraction that ends the guided phase (thesis §3.2)
+    # Known fraction of the RoI that ends the guided phase. 1.0: guidance goes on until no sweep
+    # reveals planner min_gain voxels (the thesis's second stop clause); the thesis's 0.96 stops
+    # short of what is reachable, a fraction of the RoI the session cannot know.
+    coverage_threshold: float = 1.0
     strategy: str = "guided"             # or a baseline: single_resolution, raster, random, initial_only
     seed: int = 0                        # for the random baseline
     max_paths: int = 40                  # guided sweeps at most, a safety net for endless sessions

@@ -74,18 +74,28 @@ def test_traces_are_eight_connected_and_hug_the_beam():
 def test_config_is_validated():
     with pytest.raises(ValueError, match="min_angle"):
         GreedyConfig(min_angle=0.0).validate()
+    with pytest.raises(ValueError, match="beam_width"):
+        GreedyConfig(beam_width=5e-5).validate()
+    assert GreedyConfig().beam_lines == 7 and GreedyConfig(beam_width=1e-4).beam_lines == 1
     with pytest.raises(ValueError, match="pixel_size"):
         Grid(pixel_size=3e-4).validate()
 
 
 def test_incremental_scores_match_a_full_rescoring():
     world = straight_world(4e-4)
-    config = GreedyConfig(position_step=4e-4, initial_step=4e-4)
+    config = GreedyConfig(position_step=4e-4, initial_step=4e-4, beam_width=1.2e-3)    # 3 rays a beam
     search = GreedySearch(world.grid, config)
     result = search.run(StraightBeamScanner(world))
+    assert config.beam_lines == 3
     assert result.stop_reason == "no pose reveals 10 new pixels"
-    _, new_pixels = search.ray_scores(search.pixel_terms(result.state))
-    assert new_pixels.max() < config.min_gain
+    terms = search.pixel_terms(result.state)
+    _, ray_new = search.ray_scores(terms)
+    bound = search.beam_sums(ray_new)
+    # The beam sums bound the exact counts from above; no beam reveals min_gain pixels any more.
+    candidates = np.flatnonzero(bound >= config.min_gain)
+    assert all(search.revealed(terms, int(pose)) < config.min_gain for pose in candidates)
+    sample = np.random.default_rng(0).choice(len(bound), 200, replace=False)
+    assert all(search.revealed(terms, int(pose)) <= bound[pose] for pose in sample)
     assert min(result.gains) >= config.min_gain
     assert np.array_equal(result.state_after(0), np.zeros_like(result.state))
 
@@ -104,11 +114,11 @@ def test_straight_world_ends_on_the_blind_spot():
     assert result.known_fraction < 0.96                                     # the blind spot is > 4 %
     unknown_blind, blind_unknown = overlap(unknown, blind)
     assert blind_unknown >= 0.99                  # nothing the geometry hides was seen
-    assert unknown_blind >= 0.96                  # the rest: pockets no pose reveals 10 pixels of
-    # Pursued to the last pixel, what stays unknown is the blind spot.
+    assert unknown_blind >= 0.99                  # and what stays unknown is what it hides
+    # Pursued to the last pixel, nothing the beams can reach stays unknown.
     result = search.run(scanner, resume=result, min_gain=1)
     unknown_blind, blind_unknown = overlap(result.state == voxel_state.UNKNOWN, blind)
-    assert unknown_blind >= 0.99 and blind_unknown >= 0.99
+    assert unknown_blind >= 0.999 and blind_unknown >= 0.99
 
 
 def test_ultrasound_world_finds_the_target_and_prints_the_map(tmp_path, capsys):

@@ -2,7 +2,11 @@
 by the planner's eq. 3.1 rules along Bresenham rays, with the planner's continuity term.
 
 A pose is (x, θ): the sensor tip's lateral position on the top edge and the beam's angle to it.
-The map holds voxel_state values; an image registers the latest state of every pixel it saw.
+Its beam is ``beam_width`` wide: the pose's own ray and those of the neighbouring tips at the
+same angle, each marched to its own first obstacle (as the 3D planner scores each column
+of an image). So a wide beam reaches exactly the pixels the single rays reach, and the blind
+spot is the same. The map holds voxel_state values; an image registers the latest state of
+every pixel it saw.
 """
 from __future__ import annotations
 
@@ -42,6 +46,9 @@ class GreedyConfig:
     known_goal: float = 0.96               # stop above this known fraction (thesis §3.2)
     min_gain: int = 10                     # stop when no pose reveals this many new pixels (§3.3)
     max_steps: int = 5000
+    # m: about the 0.7 mm that 1° candidate steps leave between beams at the 40 mm far edge, so
+    # beams of neighbouring angles tile the world; one position_step is the thesis's single line.
+    beam_width: float = 7e-4
 
     def validate(self) -> None:
         check_range("position_step", self.position_step, 1e-6, 0.01)
@@ -56,6 +63,12 @@ class GreedyConfig:
         check_range("known_goal", self.known_goal, 0.0, 1.0)
         check_range("min_gain", self.min_gain, 1, 10 ** 6)
         check_range("max_steps", self.max_steps, 0, 10 ** 6)
+        check_range("beam_width", self.beam_width, self.position_step, 0.01)
+
+    @property
+    def beam_lines(self) -> int:
+        """Rays per beam, one position_step apart and centred on the tip (an odd count)."""
+        return 2 * int(round((self.beam_width / self.position_step - 1.0) / 2.0)) + 1
 
     def angles(self) -> np.ndarray:
         count = int(round((self.max_angle - self.min_angle) / self.angle_step))
@@ -113,6 +126,10 @@ class GreedySearch:
         angles = config.angles()
         self.x = np.repeat(tips, len(angles))
         self.theta = np.tile(angles, len(tips))
+        # Ray b = tip · angles + angle; a beam's rays are b + o · angles for the offsets o.
+        self._tip = np.repeat(np.arange(len(tips)), len(angles))
+        self._tips, self._angles = len(tips), len(angles)
+        self._offsets = np.arange(config.beam_lines) - config.beam_lines // 2
         steps = trace(grid, self.x, self.theta).T                # (steps, rays), contiguous
         used = int(np.max(np.count_nonzero(steps < grid.size, axis=0)))
         self._steps = steps[:used]
@@ -123,6 +140,30 @@ class GreedySearch:
         self._ray_of_entry = (order % len(self.x)).astype(np.int32)
         self._priority = None     # (target mask, its priority neighbourhood), recomputed on change
         self._pixel_start = np.searchsorted(flat[order], np.arange(grid.size + 2)).astype(np.int64)
+
+    def beam_rays(self, pose: int) -> np.ndarray:
+        """The candidate rays that make up the beam of a pose (fewer at the ends of the edge)."""
+        tips = self._tip[pose] + self._offsets
+        return pose + self._offsets[(tips >= 0) & (tips < self._tips)] * self._angles
+
+    def beam_sums(self, per_ray: np.ndarray) -> np.ndarray:
+        """Per pose, the sum of a per-ray value over its beam's rays."""
+        table = per_ray.reshape(self._tips, self._angles)
+        total = np.zeros_like(table)
+        for o in self._offsets:
+            if o >= 0:
+                total[:self._tips - o] += table[o:]
+            else:
+                total[-o:] += table[:o]
+        return total.ravel()
+
+    def revealed(self, terms: tuple, pose: int) -> int:
+        """New pixels the pose's beam would reveal, each counted once (rays of neighbouring tips
+        share pixels where a shallow line runs horizontally)."""
+        _, obstacle, unknown = terms
+        steps = self.traces[self.beam_rays(pose)]
+        seen = steps[~np.logical_or.accumulate(obstacle[steps], axis=1)]
+        return int(np.count_nonzero(unknown[np.unique(seen)]))
 
     def rays_through(self, pixels: np.ndarray) -> np.ndarray:
         """Candidate rays that cross any of the given flat pixel indices."""
@@ -184,7 +225,10 @@ class GreedySearch:
             result, state = resume, resume.state
             previous = result.poses[-1] if result.poses else None
         terms = self.pixel_terms(state)
-        gain, new_pixels = self.ray_scores(terms)
+        per_ray_gain, per_ray_new = self.ray_scores(terms)
+        # Beam sums count a pixel shared by two rays twice, so they bound what a beam reveals
+        # from above; the chosen beam's exact count decides whether it is taken.
+        gain, new_pixels = self.beam_sums(per_ray_gain), self.beam_sums(per_ray_new)
         alive = new_pixels >= min_gain
         while True:
             if result.known_fraction > cfg.known_goal:
@@ -198,11 +242,16 @@ class GreedySearch:
                 break
             score = gain if previous is None else gain - cfg.continuity_weight * self.pose_distance(previous)
             best = int(np.argmax(np.where(alive, score, -np.inf)))
+            revealed = self.revealed(terms, best)
+            if revealed < min_gain:
+                alive[best] = False          # pixels only become known: it stays below
+                continue
             pose = (float(self.x[best]), float(self.theta[best]))
             result.poses.append(pose)
-            result.gains.append(int(new_pixels[best]))
-            self._acquire(scanner, result, self.x[best:best + 1], self.theta[best:best + 1],
-                          self.traces[best:best + 1])
+            result.gains.append(revealed)
+            rays = self.beam_rays(best)
+            self._acquire(scanner, result, np.full(len(rays), self.x[best]), np.full(len(rays), self.theta[best]),
+                          self.traces[rays])
             previous = pose
             updated = self.pixel_terms(state)
             changed = np.zeros_like(updated[1])
@@ -210,9 +259,13 @@ class GreedySearch:
                 changed |= old != new
             terms = updated
             rays = self.rays_through(np.flatnonzero(changed[:-1]))
-            rays = rays[alive[rays]]
-            gain[rays], new_pixels[rays] = self.ray_scores(terms, rays)
-            alive[rays] = new_pixels[rays] >= min_gain
+            per_ray_gain[rays], per_ray_new[rays] = self.ray_scores(terms, rays)
+            poses = np.unique((rays[:, None] - self._offsets[None, :] * self._angles).ravel())
+            poses = poses[(poses >= 0) & (poses < len(self.x))]
+            poses = poses[alive[poses]]
+            gain[poses] = self.beam_sums(per_ray_gain)[poses]
+            new_pixels[poses] = self.beam_sums(per_ray_new)[poses]
+            alive[poses] = new_pixels[poses] >= min_gain
         return result
 
     def _acquire(self, scanner: Scanner, result: GreedyResult, x, theta, traces) -> None:

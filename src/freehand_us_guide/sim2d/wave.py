@@ -250,8 +250,12 @@ class UltrasoundScanner:
 
     def images(self, x: np.ndarray, theta: np.ndarray, traces: np.ndarray) -> np.ndarray:
         grid = self.world.grid
-        line, _ = self.lines(np.asarray(x, dtype=float), np.asarray(theta, dtype=float))
+        # The lines of one wide beam share its pose: one simulated B-mode line covers them all.
+        poses, line_of = np.unique(np.stack([np.asarray(x, dtype=float), np.asarray(theta, dtype=float)], axis=1),
+                                   axis=0, return_inverse=True)
+        line, _ = self.lines(poses[:, 0], poses[:, 1])
         states, obstacle_depth = classify(line, self.config)
+        states, obstacle_depth = states[line_of], obstacle_depth[line_of]
         s = distances(grid, x, theta, traces)
         step = line.depth[1] - line.depth[0]
         index = np.clip(np.round((np.nan_to_num(s) - line.depth[0]) / step).astype(int), 0, len(line.depth) - 1)

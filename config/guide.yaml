@@ -54,7 +54,7 @@ node:
   max_pose_distance: 0.1     # m; a probe farther than this from the region is rejected
   status_rate: 2.0           # Hz
   marker_rate: 2.0           # Hz, at most 5
-  blurred_queries: 200       # blurred voxels sent to the scan-plane estimator
+  blurred_queries: 5000      # blurred voxels sent to the scan-plane estimator (evenly sampled beyond)
   estimator_timeout: 2.0     # s to wait for the estimate_scan_plane service
   map_dir: ""                # voxel map snapshot after each path ("": results_dir/maps when results_dir is set)
   resume_map: ""             # start from a snapshot (.npz) instead of an empty map

@@ -6,7 +6,8 @@ uint32 voxels_unknown
 uint32 voxels_background
 uint32 voxels_inclusion
 uint32 voxels_obstacle
-uint32 voxels_blurred           # known voxels whose observation was unreliable
+uint32 voxels_blurred           # known voxels whose boundary was seen only at grazing incidence
+uint32 voxels_weak              # known voxels seen only under the noise floor (attenuated)
 uint32 images_registered
 uint32 paths_suggested
 uint32 paths_completed

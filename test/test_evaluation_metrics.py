@@ -173,7 +173,7 @@ def test_session_metrics_curve_and_counts():
         {"kind": "INITIAL", "completed_at": 40.0, "completed_by": "tracking", "planning_time": 0.0},
         {"kind": "FAN", "completed_at": 80.0, "completed_by": "operator", "planning_time": 0.5},
         {"kind": "LINEAR", "completed_at": 120.0, "completed_by": "tracking", "planning_time": 0.25}],
-        "dropped_inputs": {"no_tf": 2, "queue_full": 1}, "blurred_before_refine": None}
+        "dropped_inputs": {"no_tf": 2, "queue_full": 1}, "before_refine": None}
     paths = [np.array([pose_at(0.0, 0.0), pose_at(0.0, 0.01)])] * 3
     result = metrics.session_metrics(summary, snapshots, truth, paths, np.zeros(3))
     assert result["curve_coverage_reachable"] == pytest.approx([0.2, 0.6, 0.9])

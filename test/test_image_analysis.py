@@ -60,13 +60,14 @@ def test_bright_speckle_grains_are_not_inclusion_but_reflective_tissue_is():
     assert (thesis_rule == voxel_state.INCLUSION)[outside].mean() > 0.05
 
 
-def test_weak_signal_is_blurred_but_known():
+def test_weak_signal_is_weak_but_known_and_not_blurred():
     image = speckle()
     image[300:, :] = 2                     # signal lost to attenuation without an obstacle above
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
-    assert labels.blurred[320:, 20:-20].all()
+    assert labels.weak[320:, 20:-20].all()
     assert (labels.states[320:, 20:-20] == voxel_state.BACKGROUND).all()
-    assert labels.blurred[:280].mean() < 0.01
+    assert labels.weak[:280].mean() < 0.01
+    assert not labels.blurred[320:].any()  # no boundary to re-aim at
 
 
 def test_grazing_boundary_is_blurred_normal_boundary_is_not():
@@ -77,6 +78,7 @@ def test_grazing_boundary_is_blurred_normal_boundary_is_not():
     top = labels.blurred[140:160, 130:270]
     assert sides.any(axis=1).mean() > 0.9
     assert top.mean() < 0.02
+    assert not (labels.blurred & labels.weak).any()
 
 
 def test_contact_check():
@@ -110,8 +112,8 @@ def test_a_dark_run_too_far_below_the_echo_is_not_its_shadow():
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
     assert not (labels.states == voxel_state.OBSTACLE).any()
     assert not labels.shadow.any()
-    # Under the noise floor, outside any shadow: observed, but blurred.
-    assert labels.blurred[200:, 160:240].all() and (labels.states[200:, 160:240] == voxel_state.BACKGROUND).all()
+    # Under the noise floor, outside any shadow: observed, but weak.
+    assert labels.weak[200:, 160:240].all() and (labels.states[200:, 160:240] == voxel_state.BACKGROUND).all()
 
 
 def test_obstacle_thickness_limits_are_validated():

@@ -12,7 +12,7 @@ GEOMETRY = ImageGeometry()
 def frame(state=voxel_state.BACKGROUND):
     shape = (GEOMETRY.rows, GEOMETRY.columns)
     return FrameLabels(states=np.full(shape, state, np.uint8), blurred=np.zeros(shape, bool),
-                       shadow=np.zeros(shape, bool))
+                       shadow=np.zeros(shape, bool), weak=np.zeros(shape, bool))
 
 
 def test_upright_frame_marks_exactly_the_slab_under_the_image():
@@ -59,6 +59,29 @@ def test_latest_value_wins_and_blurred_does_not_overwrite_a_clear_view():
     assert voxel_map.blurred[15:45, 40, :].all()
     registrar.register(frame(), upright_probe_pose(0.0, 0.02, -0.10, 0.0))
     assert not voxel_map.blurred.any()
+
+
+def test_weak_views_are_flagged_apart_from_blurred_and_a_clear_view_clears_them():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
+    registrar = Registrar(GEOMETRY, voxel_map)
+    pose = upright_probe_pose(0.0, 0.0, -0.10, 0.0)
+    weak = frame()
+    weak.weak[:] = True
+    registrar.register(weak, pose)
+    slab = (slice(15, 45), 30, slice(None))
+    assert voxel_map.weak[slab].all() and not voxel_map.blurred.any()
+    assert (voxel_map.state[slab] == voxel_state.BACKGROUND).all()
+    # A grazing view of the same voxels makes them blurred (the reason a REFINE view can remove) …
+    grazing = frame(voxel_state.INCLUSION)
+    grazing.blurred[:] = True
+    registrar.register(grazing, pose)
+    assert voxel_map.blurred[slab].all() and not voxel_map.weak.any()
+    # … an unreliable view never overwrites a reliable one, and a reliable one clears both flags.
+    registrar.register(frame(), pose)
+    registrar.register(weak, pose)
+    assert not voxel_map.weak.any() and not voxel_map.blurred.any()
+    counts = voxel_map.counts()
+    assert counts["weak"] == 0 and counts["blurred"] == 0
 
 
 def test_rotated_frame_at_1mm_leaves_no_gaps_along_its_line():

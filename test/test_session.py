@@ -48,7 +48,8 @@ def test_session_runs_initial_guided_and_ends():
     session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(coverage_threshold=0.99))
     registrar = Registrar(GEOMETRY, voxel_map)
     shape = (GEOMETRY.rows, GEOMETRY.columns)
-    clear = FrameLabels(np.full(shape, voxel_state.BACKGROUND, np.uint8), np.zeros(shape, bool), np.zeros(shape, bool))
+    clear = FrameLabels(np.full(shape, voxel_state.BACKGROUND, np.uint8), np.zeros(shape, bool), np.zeros(shape, bool),
+                        np.zeros(shape, bool))
     path = session.start()
     assert path.kind == PathKind.INITIAL and session.phase == Phase.INITIAL
     kinds = []

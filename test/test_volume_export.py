@@ -119,6 +119,7 @@ def test_voxel_map_snapshot_round_trip(tmp_path):
     rng = np.random.default_rng(1)
     original.state[:] = rng.integers(0, 4, size=original.shape)
     original.blurred[:] = rng.random(original.shape) < 0.2
+    original.weak[:] = ~original.blurred & (rng.random(original.shape) < 0.2)
     path = tmp_path / "map.npz"
     save_map(path, original)
     restored = load_map(path)
@@ -126,9 +127,21 @@ def test_voxel_map_snapshot_round_trip(tmp_path):
     assert restored.shape == original.shape
     np.testing.assert_array_equal(restored.state, original.state)
     np.testing.assert_array_equal(restored.blurred, original.blurred)
+    np.testing.assert_array_equal(restored.weak, original.weak)
     np.testing.assert_array_equal(restored.priority, original.priority)
     assert restored.priority.any()
     assert restored.counts() == original.counts() and restored.coverage() == original.coverage()
+
+
+def test_voxel_map_snapshot_of_format_1_loads_without_weak_grid(tmp_path):
+    original = VoxelMap(RoiConfig(size=(0.02, 0.02, 0.02), voxel_size=0.002))
+    original.blurred[1, 2, 3] = True
+    save_map(tmp_path / "map.npz", original)
+    with np.load(tmp_path / "map.npz") as archive:
+        contents = {key: value for key, value in archive.items() if key != "weak"}
+    np.savez(tmp_path / "old.npz", **{**contents, "format_version": np.int64(1)})
+    restored = load_map(tmp_path / "old.npz")
+    assert restored.blurred[1, 2, 3] and restored.blurred.sum() == 1 and not restored.weak.any()
 
 
 def test_voxel_map_snapshot_refuses_other_versions_and_shapes(tmp_path):

@@ -32,10 +32,11 @@ def test_counts_and_coverage():
     voxel_map.state[:12] = voxel_state.BACKGROUND
     voxel_map.state[0, 0, 0] = voxel_state.OBSTACLE
     voxel_map.blurred[1, 1, 1] = True
+    voxel_map.weak[2, 1, 1] = voxel_map.weak[3, 1, 1] = True
     counts = voxel_map.counts()
     assert counts["background"] == voxel_map.size // 2 - 1
     assert counts["obstacle"] == 1
-    assert counts["blurred"] == 1
+    assert counts["blurred"] == 1 and counts["weak"] == 2
     assert voxel_map.coverage() == pytest.approx(0.5)
 
 

@@ -7,9 +7,10 @@
 - inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis) and the local
   mean is above a floor, which isolated bright speckle grains do not raise.
 - background: everything else that carries data.
-- blurred (see docs/image_analysis.md): observed but unreliable, either because the local
-  signal is under a noise floor without a detected obstacle above (lost to attenuation), or
-  because the pixel lies on an inclusion boundary met by the beam at grazing incidence.
+- blurred (see docs/image_analysis.md): an inclusion boundary met by the beam at grazing
+  incidence; a view along the boundary's normal would resolve it (thesis §4.4).
+- weak: the local signal is under a noise floor without a detected obstacle above (lost to
+  attenuation). Observed but unreliable like blurred; re-aiming along a normal cannot help it.
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ class AnalysisConfig:
     obstacle_max_depth: float = 0.05    # m, area A must start this shallow
     shadow_intensity: float = 12.0      # area B: mean intensity at most this
     shadow_length: float = 0.005        # m, area B: the dark run is at least this long
-    weak_signal: float = 6.0            # local mean below this (outside shadows) is blurred
+    weak_signal: float = 6.0            # local mean below this (outside shadows) is weak
     weak_signal_window: int = 9         # pixels, box filter for the local mean
     grazing_angle: float = 1.0472       # rad (60°): boundaries met more obliquely are blurred
     contact_min_mean: float = 1.0       # a frame darker than this has no acoustic coupling
@@ -59,11 +60,12 @@ class AnalysisConfig:
 
 @dataclass
 class FrameLabels:
-    """Voxel state per pixel (UNKNOWN where the pixel is no evidence) and the blurred mask."""
+    """Voxel state per pixel (UNKNOWN where the pixel is no evidence) and the unreliable masks."""
 
     states: np.ndarray   # (rows, columns) uint8
-    blurred: np.ndarray  # (rows, columns) bool
+    blurred: np.ndarray  # (rows, columns) bool, grazing inclusion boundary
     shadow: np.ndarray   # (rows, columns) bool, below a detected obstacle
+    weak: np.ndarray     # (rows, columns) bool, known but under the noise floor
 
 
 class ImageAnalyzer:
@@ -101,9 +103,10 @@ class ImageAnalyzer:
         states[shadow | ~self._valid] = voxel_state.UNKNOWN
 
         local_mean = cv2.blur(image.astype(np.float32), (cfg.weak_signal_window, cfg.weak_signal_window))
-        weak = (local_mean < cfg.weak_signal) & ~inclusion
-        blurred = (weak | self._grazing_boundary(inclusion)) & (states != voxel_state.UNKNOWN)
-        return FrameLabels(states=states, blurred=blurred, shadow=shadow)
+        known = states != voxel_state.UNKNOWN
+        weak = (local_mean < cfg.weak_signal) & ~inclusion & known
+        blurred = self._grazing_boundary(inclusion) & known
+        return FrameLabels(states=states, blurred=blurred, shadow=shadow, weak=weak)
 
     def _obstacles(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Fig. 4-5 column rule; returns (shadow, obstacle) masks.

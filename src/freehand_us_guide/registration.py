@@ -8,9 +8,9 @@ centre pixel, or obstacle when any of its pixels is one (obstacles are thin and 
 between samples). Pixel positions are built from the top-centre origin and per-column and
 per-row steps in the world (eq. 4.4), not by a matrix product per pixel.
 
-Blurred samples (unreliable views, docs/image_analysis.md) fill only voxels that have no
-reliable view yet, and keep them flagged; a reliable sample overwrites the state and clears the
-flag.
+Unreliable samples (blurred or weak, docs/image_analysis.md) fill only voxels that have no
+reliable view yet, and flag them with their reason; a reliable sample overwrites the state and
+clears both flags.
 """
 from __future__ import annotations
 
@@ -57,20 +57,22 @@ class Registrar:
         voxel_map = self.map
         return _register_blocks(
             np.ascontiguousarray(labels.states), np.ascontiguousarray(labels.blurred),
+            np.ascontiguousarray(labels.weak),
             self._starts_u, self._ends_u, self._u, self._starts_v, self._ends_v, self._v,
             first_column, step_u, step_v, voxel_map.origin, 1.0 / voxel_map.voxel_size,
-            np.asarray(voxel_map.shape, dtype=np.int64),
-            voxel_map.state.reshape(-1), voxel_map.blurred.reshape(-1), self._stamp, 2 * self._frames)
+            np.asarray(voxel_map.shape, dtype=np.int64), voxel_map.state.reshape(-1),
+            voxel_map.blurred.reshape(-1), voxel_map.weak.reshape(-1), self._stamp, 2 * self._frames)
 
 
 @numba.njit(cache=True, nogil=True)
-def _register_blocks(states, blurred, starts_u, ends_u, centre_u, starts_v, ends_v, centre_v,
+def _register_blocks(states, blurred, weak, starts_u, ends_u, centre_u, starts_v, ends_v, centre_v,
                      first_column, step_u, step_v, origin, inv_voxel, shape, state_grid, blurred_grid,
-                     stamp, reliable_tag):
+                     weak_grid, stamp, reliable_tag):
     """One pass over the blocks of a frame. ``stamp`` holds, per voxel, ``reliable_tag`` (this
-    frame wrote it reliably), ``reliable_tag − 1`` (this frame wrote it blurred) or an older tag.
+    frame wrote it reliably), ``reliable_tag − 1`` (this frame wrote it unreliably) or an older
+    tag. Within a frame, blurred beats weak: it is the reason a REFINE view can remove.
     """
-    blurred_tag = reliable_tag - 1
+    unreliable_tag = reliable_tag - 1
     nx, ny, nz = shape[0], shape[1], shape[2]
     writes = 0
     for bv in range(centre_v.size):
@@ -82,13 +84,15 @@ def _register_blocks(states, blurred, starts_u, ends_u, centre_u, starts_v, ends
         for bu in range(centre_u.size):
             u = centre_u[bu]
             value = states[v, u]
-            weak = blurred[v, u]
+            grazing = blurred[v, u]
+            faint = weak[v, u]
             if value != _OBSTACLE:
                 for pv in range(starts_v[bv], ends_v[bv]):
                     for pu in range(starts_u[bu], ends_u[bu]):
                         if states[pv, pu] == _OBSTACLE:
                             value = _OBSTACLE
-                            weak = blurred[pv, pu]
+                            grazing = blurred[pv, pu]
+                            faint = weak[pv, pu]
             if value == _UNKNOWN:
                 continue
             ix = int(np.floor((row_x + u * step_u[0]) * inv_voxel))
@@ -98,20 +102,25 @@ def _register_blocks(states, blurred, starts_u, ends_u, centre_u, starts_v, ends
                 continue
             flat = (ix * ny + iy) * nz + iz
             seen = stamp[flat]
-            if not weak:
+            if not (grazing or faint):
                 if seen == reliable_tag:
                     state_grid[flat] = max(state_grid[flat], value)
                 else:
                     state_grid[flat] = value
                     blurred_grid[flat] = False
+                    weak_grid[flat] = False
                     stamp[flat] = reliable_tag
                 writes += 1
-            elif seen == blurred_tag:
+            elif seen == unreliable_tag:
                 state_grid[flat] = max(state_grid[flat], value)
+                if grazing:
+                    blurred_grid[flat] = True
+                    weak_grid[flat] = False
                 writes += 1
-            elif seen != reliable_tag and (state_grid[flat] == _UNKNOWN or blurred_grid[flat]):
+            elif seen != reliable_tag and (state_grid[flat] == _UNKNOWN or blurred_grid[flat] or weak_grid[flat]):
                 state_grid[flat] = value
-                blurred_grid[flat] = True
-                stamp[flat] = blurred_tag
+                blurred_grid[flat] = grazing
+                weak_grid[flat] = not grazing
+                stamp[flat] = unreliable_tag
                 writes += 1
     return writes

@@ -33,7 +33,7 @@ class SessionConfig:
     coverage_threshold: float = 1.0
     strategy: str = "guided"             # or a baseline: single_resolution, raster, random, initial_only
     seed: int = 0                        # for the random baseline
-    max_paths: int = 40                  # guided sweeps at most, a safety net for endless sessions
+    max_paths: int = 40                  # guided sweeps at most (0: re-aim right after the initial scan)
     auto_complete: bool = True           # detect path completion from the tracked pose
     max_refine_paths: int = 3            # REFINE paths in the blurred phase
     refine_tilt: float = math.radians(10.0)  # REFINE paths rock the probe this much about the pose
@@ -45,7 +45,7 @@ class SessionConfig:
         check_range("coverage_threshold", self.coverage_threshold, 0.0, 1.0)
         if self.strategy not in STRATEGIES:
             raise ValueError(f"parameter 'session/strategy' = {self.strategy!r} must be one of {', '.join(STRATEGIES)}")
-        check_range("max_paths", self.max_paths, 1, 10000)
+        check_range("max_paths", self.max_paths, 0, 10000)
         check_range("max_refine_paths", self.max_refine_paths, 0, 100)
         check_range("refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
         check_range("max_attempts", self.max_attempts, 1, 255)

@@ -1,5 +1,6 @@
-"""Voxel map of the region of interest: what each voxel is, whether its view was reliable,
-and where the operator's attention is wanted (priority)."""
+"""Voxel map of the region of interest: what each voxel is, whether its view was reliable
+(blurred: a boundary seen at grazing incidence; weak: under the noise floor), and where the
+operator's attention is wanted (priority)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ class VoxelMap:
         self.origin = np.asarray(config.center, dtype=float) - 0.5 * np.asarray(self.shape) * self.voxel_size
         self.state = np.zeros(self.shape, dtype=np.uint8)
         self.blurred = np.zeros(self.shape, dtype=bool)
+        self.weak = np.zeros(self.shape, dtype=bool)
         self.priority = np.zeros(self.shape, dtype=bool)
         centers = self.axis_centers()
         for box in config.priority_boxes:
@@ -76,18 +78,17 @@ class VoxelMap:
         return self.origin + (ijk + 0.5) * self.voxel_size
 
     def counts(self) -> dict[str, int]:
-        """Voxels per state name, plus the blurred ones."""
+        """Voxels per state name, plus the blurred and the weak ones."""
         histogram = np.bincount(self.state.ravel(), minlength=len(voxel_state.NAMES))
         counts = {name: int(histogram[value]) for value, name in voxel_state.NAMES.items()}
         counts["blurred"] = int(np.count_nonzero(self.blurred))
+        counts["weak"] = int(np.count_nonzero(self.weak))
         return counts
 
     def coverage(self) -> float:
         """Fraction of voxels that are known (any state but unknown)."""
         return 1.0 - np.count_nonzero(self.state == voxel_state.UNKNOWN) / self.size
 
-    def blurred_centers(self) -> np.ndarray:
-        return self.centers_of(np.flatnonzero(self.blurred))
 
     def inclusion_boundary(self) -> np.ndarray:
         """Centres of inclusion voxels with a known non-inclusion 6-neighbour: the inner surface."""
@@ -105,5 +106,6 @@ class VoxelMap:
         other.__dict__.update(self.__dict__)
         other.state = self.state.copy()
         other.blurred = self.blurred.copy()
+        other.weak = self.weak.copy()
         other.priority = self.priority.copy()
         return other

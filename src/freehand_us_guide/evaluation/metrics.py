@@ -238,6 +238,7 @@ def map_metrics(voxel_map: VoxelMap, truth: GroundTruth) -> dict:
         # Of those, true obstacle voxels (an obstacle's interior labelled from its echo's ring-down).
         "known_unreachable_obstacle": int((known & ~truth.reachable & (truth.states == voxel_state.OBSTACLE)).sum()),
         "blurred": int(voxel_map.blurred.sum()),
+        "weak": int(voxel_map.weak.sum()),
         **{f"{name}_{kind}": value
            for name, state in (("inclusion", voxel_state.INCLUSION), ("obstacle", voxel_state.OBSTACLE))
            for kind, value in zip(("precision", "recall"), _agreement(voxel_map.state, truth.states, state))},
@@ -298,7 +299,9 @@ def session_metrics(summary: dict, snapshots: Sequence[VoxelMap], truth: GroundT
         "session_time": float(summary.get("duration", 0.0)),
         "planning_time": float(sum(planning)),
         "planning_time_max": float(max(planning, default=0.0)),
-        "blurred_before_refine": summary.get("blurred_before_refine"),
+        "before_refine": summary.get("before_refine"),
+        "refine_targets": summary.get("refine_targets"),
+        "refine_targets_left": summary.get("refine_targets_left"),
         "given_up_voxels": summary.get("given_up_voxels"),
         "dropped_inputs": int(sum(summary.get("dropped_inputs", {}).values())),
         "images_registered": summary.get("images_registered"),

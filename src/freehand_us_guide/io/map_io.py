@@ -1,7 +1,8 @@
 """Voxel map snapshots (.npz) so that a guided session can be resumed or reconstructed later.
 
-The file holds the map's grids (state, blurred, priority) and its RoiConfig as JSON; nothing is
-pickled, so a snapshot can be read without trusting its author.
+The file holds the map's grids (state, blurred, weak, priority) and its RoiConfig as JSON;
+nothing is pickled, so a snapshot can be read without trusting its author. Format 1 had no weak
+grid (its blurred grid held both reasons); it loads with an empty one.
 """
 from __future__ import annotations
 
@@ -13,8 +14,9 @@ import numpy as np
 
 from ..voxel_map import RoiConfig, VoxelMap
 
-FORMAT_VERSION = 1
-GRIDS = ("state", "blurred", "priority")
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+GRIDS = ("state", "blurred", "weak", "priority")
 
 
 def _tuples(value):
@@ -34,8 +36,8 @@ def load_map(path) -> VoxelMap:
     """Rebuild the VoxelMap saved by :func:`save_map`."""
     with np.load(pathlib.Path(path), allow_pickle=False) as archive:
         version = int(archive["format_version"])
-        if version != FORMAT_VERSION:
-            raise ValueError(f"{path}: voxel map format {version}, this version reads {FORMAT_VERSION}")
+        if version not in READABLE_VERSIONS:
+            raise ValueError(f"{path}: voxel map format {version}, this version reads {READABLE_VERSIONS}")
         fields = {key: _tuples(value) for key, value in json.loads(str(archive["roi_config"])).items()}
         known = {f.name for f in dataclasses.fields(RoiConfig)}
         unknown = sorted(set(fields) - known)
@@ -43,6 +45,8 @@ def load_map(path) -> VoxelMap:
             raise ValueError(f"{path}: RoiConfig has no field(s) {unknown}")
         voxel_map = VoxelMap(RoiConfig(**fields))
         for name in GRIDS:
+            if version == 1 and name == "weak":
+                continue
             grid = archive[name]
             expected = getattr(voxel_map, name)
             if grid.shape != expected.shape:

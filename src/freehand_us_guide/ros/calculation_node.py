@@ -56,7 +56,8 @@ class CalculationNode:
         self.coverage_log: list[tuple[float, float]] = []
         self.results_written = False
         self.display = markers.GuideDisplay(self.frames, self.probe.image)
-        self.blurred_before_refine: int | None = None
+        self.before_refine: dict[str, int] | None = None   # blurred and weak voxels when that phase began
+        self.refine_targets: np.ndarray | None = None
 
         # Transforms are validated before they reach the buffer, so a bad pose is counted by reason
         # (tf2 itself would only log and discard it).
@@ -221,8 +222,12 @@ class CalculationNode:
             self._finish()
 
     def _start_blurred_phase(self):
-        blurred = self.map.blurred_centers()
-        self.blurred_before_refine = len(blurred)
+        counts = self.map.counts()
+        self.before_refine = {"blurred": counts["blurred"], "weak": counts["weak"]}
+        # Weak voxels are not targets: a view along the surface normal does not bring back a signal
+        # lost to attenuation (docs/scan_plane_estimator.md).
+        self.refine_targets = self.map.blurred.copy()
+        blurred = self.map.centers_of(np.flatnonzero(self.refine_targets))
         if len(blurred) == 0:
             rospy.loginfo("no blurred voxels: nothing to re-aim at")
             return self.session.start_refine([], [])
@@ -250,13 +255,17 @@ class CalculationNode:
 
     def _finish(self) -> None:
         counts = self.map.counts()
-        rospy.loginfo(f"session DONE: coverage {100 * self.map.coverage():.1f} %, {counts['blurred']} blurred voxels")
+        rospy.loginfo(f"session DONE: coverage {100 * self.map.coverage():.1f} %, {counts['blurred']} blurred "
+                      f"and {counts['weak']} weak voxels")
         if self.config.node.results_dir and not self.results_written:
             json_path, png_path = write_summary(
                 self.config.node.results_dir, coverage_log=self.coverage_log, records=self.session.records,
                 drops=dict(self.drops), counts=counts, phase=self.session.phase.value,
                 extra={"voxel_size": self.map.voxel_size, "images_registered": self.images_registered,
-                       "blurred_before_refine": self.blurred_before_refine,
+                       "before_refine": self.before_refine,
+                       "refine_targets": None if self.refine_targets is None else int(self.refine_targets.sum()),
+                       "refine_targets_left": (None if self.refine_targets is None
+                                               else int((self.refine_targets & self.map.blurred).sum())),
                        "given_up_voxels": int(self.session.given_up.sum())})
             self.results_written = True
             rospy.loginfo(f"results written: {json_path}, {png_path}")
@@ -267,7 +276,8 @@ class CalculationNode:
         status = GuideStatus(phase=self.session.phase.value, coverage=self.map.coverage(),
                              voxels_unknown=counts["unknown"], voxels_background=counts["background"],
                              voxels_inclusion=counts["inclusion"], voxels_obstacle=counts["obstacle"],
-                             voxels_blurred=counts["blurred"], images_registered=self.images_registered,
+                             voxels_blurred=counts["blurred"], voxels_weak=counts["weak"],
+                             images_registered=self.images_registered,
                              paths_suggested=len(self.session.records),
                              paths_completed=sum(r.completed_at is not None for r in self.session.records),
                              drop_reasons=list(self.drops), drop_counts=list(self.drops.values()),

@@ -22,7 +22,7 @@ class CalculationNodeConfig:
     max_pose_distance: float = 0.1
     status_rate: float = 2.0
     marker_rate: float = 2.0
-    blurred_queries: int = 200
+    blurred_queries: int = 5000
     estimator_timeout: float = 2.0
     results_dir: str = ""            # where summary.json and the coverage plot go when DONE
     map_dir: str = ""                # voxel map snapshots after each path ("": results_dir/maps, or none)

@@ -14,9 +14,12 @@ namespace freehand_us_guide
 {
 namespace
 {
-constexpr double kTolerance = 1e-9;  // m, slack of the workspace and image bounds
+constexpr double kTolerance = 1e-9;  // m, slack of the workspace and depth bounds
+constexpr double kTiltSlack = 1e-12;  // of cos(max_tilt): lets max_tilt = 0 accept the point straight above
+constexpr double kCosineTie = 1e-12;  // eq. 4.9 cosines closer than this are equally good
 constexpr double kCoarseFactor = 5.0;  // coarse skin sampling of eq. 4.9, in skin spacings
 constexpr double kWeightWidth = 0.7;   // σ of the eq. 4.6 weights, in median neighbour distances
+constexpr double kMaxTiltLimit = 1.3962634015954636;  // rad, 80°: steeper than that the face loses contact
 
 // Closed or half-open range check that also rejects NaN.
 template <typename T>
@@ -73,12 +76,12 @@ void ScanPlaneConfig::validate() const
   requireRange("workspace_centre_x", workspace_centre_x, -1.0, false, 1.0, " m");
   requireRange("workspace_centre_y", workspace_centre_y, -1.0, false, 1.0, " m");
   requireRange("image_depth", image_depth, 0.0, true, 0.3, " m");
-  requireRange("image_half_width", image_half_width, 0.0, true, 0.1, " m");
+  requireRange("max_tilt", max_tilt, 0.0, false, kMaxTiltLimit, " rad");
 }
 
 double ScanPlaneConfig::reach() const
 {
-  return std::hypot(image_depth, image_half_width);
+  return image_depth;
 }
 
 struct ScanPlaneEstimator::Contact
@@ -88,15 +91,21 @@ struct ScanPlaneEstimator::Contact
   Eigen::Vector3d normal = Eigen::Vector3d::Zero();
 };
 
-// Skin point of eq. 4.9 among the candidates offered: the one whose direction from the voxel
-// is closest to n_i, among those in the workspace whose image shows the voxel. Remembers how
-// far the candidates got so that a failure names the first requirement none of them met.
+// Skin point of eq. 4.9 among the candidates offered: the one whose direction from the voxel is
+// closest to n_i, among the admissible ones: in the workspace, within image_depth of the voxel and
+// with P_s − P_v at most max_tilt from the skin normal (the probe aims its central beam at the
+// voxel). Remembers how far the candidates got so that a failure names the first requirement
+// none of them met.
 class ScanPlaneEstimator::ContactSearch
 {
 public:
-  ContactSearch(const ScanPlaneConfig& config, const Eigen::Vector3d& voxel,
-                const Eigen::Vector3d& inner_normal)
-    : config_(config), voxel_(voxel), inner_normal_(inner_normal), reach_squared_(std::pow(config.reach(), 2))
+  ContactSearch(const ScanPlaneConfig& config, const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal)
+    : config_(config)
+    , voxel_(voxel)
+    , inner_normal_(inner_normal)
+    , reach_squared_(std::pow(config.reach() + kTolerance, 2))
+    , cos_max_tilt_(std::cos(config.max_tilt))
+    , sin_max_tilt_(std::sin(config.max_tilt))
   {
   }
 
@@ -106,25 +115,50 @@ public:
            std::abs(p.y() - config_.workspace_centre_y) <= config_.workspace_half_size + kTolerance;
   }
 
-  // Whether a probe touching the skin at p with axis n shows the voxel in its image.
-  bool seesVoxel(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
+  // Whether a probe touching skin with normal n at voxel + to_skin can tilt its axis onto to_skin.
+  bool withinTilt(const Eigen::Vector3d& to_skin, const Eigen::Vector3d& n) const
   {
-    const Eigen::Vector3d offset = voxel_ - p;
-    const double depth = -offset.dot(n);
-    if (depth < -kTolerance || depth > config_.image_depth + kTolerance)
-      return false;
-    const double lateral_squared = offset.squaredNorm() - depth * depth;
-    return lateral_squared <= std::pow(config_.image_half_width + kTolerance, 2);
+    return to_skin.dot(n) >= (cos_max_tilt_ - kTiltSlack) * to_skin.norm();
+  }
+
+  bool admissible(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
+  {
+    const Eigen::Vector3d to_skin = p - voxel_;
+    const double distance_squared = to_skin.squaredNorm();
+    return distance_squared <= reach_squared_ && distance_squared > kTolerance * kTolerance && inWorkspace(p) &&
+           withinTilt(to_skin, n);
+  }
+
+  // The best aim from skin with normal n: n_i when it is within max_tilt of n, else the direction
+  // max_tilt from n towards n_i (the closest one to n_i on the tilt cone).
+  Eigen::Vector3d aim(const Eigen::Vector3d& n) const
+  {
+    const double along = inner_normal_.dot(n);
+    if (along >= cos_max_tilt_)
+      return inner_normal_;
+    Eigen::Vector3d across = inner_normal_ - along * n;
+    const double across_norm = across.norm();
+    across = across_norm > kTolerance ? Eigen::Vector3d(across / across_norm) : n.unitOrthogonal();
+    return cos_max_tilt_ * n + sin_max_tilt_ * across;
+  }
+
+  // Where the best aim from the voxel meets the plane through p with normal n (nullopt when the
+  // voxel is not below that plane).
+  std::optional<Eigen::Vector3d> aimedCrossing(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
+  {
+    const Eigen::Vector3d direction = aim(n);
+    const double height = (p - voxel_).dot(n);
+    if (height <= kTolerance)
+      return std::nullopt;
+    return Eigen::Vector3d(voxel_ + height / direction.dot(n) * direction);  // direction · n ≥ cos(80°)
   }
 
   bool found() const { return found_; }
   const Eigen::Vector3d& bestPoint() const { return best_.point; }
 
-  bool admissible(const Eigen::Vector3d& p, const Eigen::Vector3d& n) const
-  {
-    return inWorkspace(p) && seesVoxel(p, n);
-  }
-
+  // A skin sample p with normal n. With patch_radius > 0 the best aim's crossing of the sample's
+  // tangent plane takes its place when it lies within that radius of p and is admissible: the
+  // contact is then exactly on the normal line or at the tilt limit, not on the nearest sample.
   void offer(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double patch_radius)
   {
     const Eigen::Vector3d to_skin = p - voxel_;
@@ -135,21 +169,16 @@ public:
     if (!inWorkspace(p))
       return;
     any_in_workspace_ = true;
-    if (!seesVoxel(p, n))
-      return;
-    const double cosine = to_skin.dot(inner_normal_) / std::sqrt(distance_squared);  // eq. 4.9
-    if (!found_ || cosine > best_cosine_)
+    if (patch_radius > 0.0)
     {
-      found_ = true;
-      best_cosine_ = cosine;
-      best_.point = p;
-      best_.normal = n;
-      best_patch_radius_ = patch_radius;
+      const std::optional<Eigen::Vector3d> crossing = aimedCrossing(p, n);
+      if (crossing && (*crossing - p).squaredNorm() <= patch_radius * patch_radius && admissible(*crossing, n))
+        return consider(*crossing, n, (*crossing - p).norm());
     }
+    if (withinTilt(to_skin, n))
+      consider(p, n, 0.0);
   }
 
-  // The best candidate, moved onto the line from the voxel along n_i where that line crosses
-  // the candidate's tangent plane nearby: the exact intersection when there is one.
   Contact result() const
   {
     Contact contact;
@@ -158,32 +187,41 @@ public:
     else if (!any_in_workspace_)
       contact.failure = reason::kOutsideWorkspace;
     else if (!found_)
-      contact.failure = reason::kOutsideImage;
-    if (contact.failure)
-      return contact;
-    contact = best_;
-    const double approach = inner_normal_.dot(best_.normal);
-    if (approach > kTolerance)
-    {
-      const double t = (best_.point - voxel_).dot(best_.normal) / approach;
-      const Eigen::Vector3d crossing = voxel_ + t * inner_normal_;
-      if (t > 0.0 && (crossing - best_.point).norm() <= best_patch_radius_ && admissible(crossing, best_.normal))
-        contact.point = crossing;
-    }
+      contact.failure = reason::kTiltBeyondLimit;
+    else
+      contact = best_;
     return contact;
   }
 
 private:
+  // Keeps the admissible candidate closest in angle to n_i (eq. 4.9); among equally close ones
+  // (crossings of several tangent planes on the normal line) the one nearest its sample.
+  void consider(const Eigen::Vector3d& p, const Eigen::Vector3d& n, double offset)
+  {
+    const double cosine = (p - voxel_).normalized().dot(inner_normal_);  // eq. 4.9
+    const bool better =
+        cosine > best_cosine_ + kCosineTie || (cosine >= best_cosine_ - kCosineTie && offset < best_offset_);
+    if (found_ && !better)
+      return;
+    found_ = true;
+    best_cosine_ = cosine;
+    best_offset_ = offset;
+    best_.point = p;
+    best_.normal = n;
+  }
+
   const ScanPlaneConfig& config_;
   Eigen::Vector3d voxel_;
   Eigen::Vector3d inner_normal_;
   double reach_squared_;
+  double cos_max_tilt_;
+  double sin_max_tilt_;
   bool any_in_reach_ = false;
   bool any_in_workspace_ = false;
   bool found_ = false;
   double best_cosine_ = 0.0;
+  double best_offset_ = 0.0;
   Contact best_;
-  double best_patch_radius_ = 0.0;
 };
 
 ScanPlaneEstimator::ScanPlaneEstimator(const ScanPlaneConfig& config) : config_(config)
@@ -295,7 +333,8 @@ void ScanPlaneEstimator::offerFlatSkin(const Eigen::Vector2d& centre, double rad
     const long column_first = std::lround(std::ceil((centre.x() - half_chord - anchor.x()) / spacing));
     const long column_last = std::lround(std::floor((centre.x() + half_chord - anchor.x()) / spacing));
     for (long column = column_first; column <= column_last; ++column)
-      search.offer(Eigen::Vector3d(anchor.x() + column * spacing, y, config_.skin_height), up, spacing);
+      search.offer(Eigen::Vector3d(anchor.x() + column * spacing, y, config_.skin_height), up,
+                   0.0);  // the flat skin's best aim is tried first, in findContact
   }
 }
 
@@ -327,14 +366,15 @@ void ScanPlaneEstimator::offerWithinReach(const Eigen::Vector3d& voxel, bool coa
 ScanPlaneEstimator::Contact ScanPlaneEstimator::findContact(const Eigen::Vector3d& voxel,
                                                             const Eigen::Vector3d& inner_normal) const
 {
-  if (!hasSkinCloud() && inner_normal.z() > kTolerance)
+  if (!hasSkinCloud())
   {
-    // Flat skin: where the line from the voxel along n_i meets z = skin_height, if usable.
+    // Flat skin: where the best aim from the voxel meets z = skin_height, if admissible there.
     const Eigen::Vector3d up = Eigen::Vector3d::UnitZ();
-    const double t = (config_.skin_height - voxel.z()) / inner_normal.z();
-    const Eigen::Vector3d crossing = voxel + t * inner_normal;
-    if (t >= 0.0 && ContactSearch(config_, voxel, inner_normal).admissible(crossing, up))
-      return Contact{ nullptr, crossing, up };
+    const ContactSearch search(config_, voxel, inner_normal);
+    const std::optional<Eigen::Vector3d> crossing =
+        search.aimedCrossing(Eigen::Vector3d(voxel.x(), voxel.y(), config_.skin_height), up);
+    if (crossing && search.admissible(*crossing, up))
+      return Contact{ nullptr, *crossing, up };
   }
   // Eq. 4.9 in two passes: coarse samples within reach, then every sample around the best one.
   ContactSearch coarse(config_, voxel, inner_normal);
@@ -389,16 +429,22 @@ std::vector<ScanPlane> ScanPlaneEstimator::estimate(const std::vector<Eigen::Vec
 Eigen::Isometry3d probePose(const Eigen::Vector3d& skin_point, const Eigen::Vector3d& skin_normal,
                             const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal)
 {
-  const Eigen::Vector3d z = skin_normal.normalized();
-  const Eigen::Vector3d offset = voxel - skin_point;
-  Eigen::Vector3d y = z.cross(offset);  // image plane = probe x–z plane, through the voxel
-  if (y.norm() <= 1e-6 * offset.norm())
-    y = z.cross(inner_normal);  // voxel straight below: the plane of n_s and n_i
-  if (y.norm() <= 1e-6)
-    y = z.unitOrthogonal();     // n_i along n_s as well: any plane holds both
-  y.normalize();
+  const Eigen::Vector3d z = (skin_point - voxel).normalized();  // the central beam (−z) hits the voxel
+  Eigen::Vector3d x = skin_normal.cross(z);  // contact line: in the skin's tangent plane
+  Eigen::Vector3d y;
+  if (x.norm() > 1e-6 * skin_normal.norm())
+  {
+    x.normalize();
+    y = z.cross(x);
+  }
+  else
+  {
+    y = z.cross(inner_normal);  // upright: the image plane holds n_i
+    y = y.norm() > 1e-6 ? Eigen::Vector3d(y.normalized()) : z.unitOrthogonal();  // n_i along z: any plane
+    x = y.cross(z);
+  }
   Eigen::Matrix3d rotation;
-  rotation.col(0) = y.cross(z);
+  rotation.col(0) = x;
   rotation.col(1) = y;
   rotation.col(2) = z;
   Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();

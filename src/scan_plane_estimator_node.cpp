@@ -40,7 +40,7 @@ ScanPlaneConfig readConfig(const ros::NodeHandle& private_nh)
   readParam(private_nh, "workspace_centre_x", config.workspace_centre_x);
   readParam(private_nh, "workspace_centre_y", config.workspace_centre_y);
   readParam(private_nh, "image_depth", config.image_depth);
-  readParam(private_nh, "image_half_width", config.image_half_width);
+  readParam(private_nh, "max_tilt", config.max_tilt);
   config.validate();
   return config;
 }
@@ -75,8 +75,9 @@ public:
     , skin_subscriber_(nh.subscribe("skin_surface", 1, &ScanPlaneEstimatorNode::onSkinSurface, this))
     , service_(nh.advertiseService("estimate_scan_plane", &ScanPlaneEstimatorNode::onEstimate, this))
   {
-    ROS_INFO("scan_plane_estimator: k %d, search radius %.4f m, flat skin z = %.4f m until a skin cloud arrives",
-             config.k, config.search_radius, config.skin_height);
+    ROS_INFO("scan_plane_estimator: k %d, search radius %.4f m, max tilt %.4f rad, flat skin z = %.4f m until a "
+             "skin cloud arrives",
+             config.k, config.search_radius, config.max_tilt, config.skin_height);
   }
 
 private:

@@ -30,6 +30,34 @@ double angleBetween(const Vector3d& a, const Vector3d& b)
   return std::atan2(a.cross(b).norm(), a.dot(b));
 }
 
+// Tilt of the probe: angle between its axis and the skin normal.
+double tiltOf(const ScanPlane& plane)
+{
+  return angleBetween(plane.probe_pose.linear().col(2), plane.skin_normal);
+}
+
+// Angle of incidence of the (parallel) beams on the inner surface.
+double incidenceOf(const ScanPlane& plane)
+{
+  return angleBetween(plane.probe_pose.linear().col(2), plane.inner_normal);
+}
+
+// The aim model: a right-handed frame at P_s, axis from P_v to P_s within max_tilt of n_s, contact
+// line in the skin's tangent plane, P_v on the central beam no deeper than the image.
+void expectAimedAt(const ScanPlane& plane, const Vector3d& voxel, const ScanPlaneConfig& config)
+{
+  const Eigen::Matrix3d rotation = plane.probe_pose.linear();
+  EXPECT_LT((rotation.transpose() * rotation - Eigen::Matrix3d::Identity()).norm(), 1e-9);
+  EXPECT_NEAR(rotation.determinant(), 1.0, 1e-9);
+  EXPECT_LT((plane.probe_pose.translation() - plane.skin_point).norm(), 1e-12);
+  EXPECT_LT((rotation.col(2) - (plane.skin_point - voxel).normalized()).norm(), 1e-9);
+  EXPECT_LE(tiltOf(plane), config.max_tilt + 1e-6);
+  EXPECT_NEAR(rotation.col(0).dot(plane.skin_normal), 0.0, 1e-9);
+  const double depth = (plane.skin_point - voxel).norm();
+  EXPECT_LT((plane.probe_pose.inverse() * voxel - Vector3d(0.0, 0.0, -depth)).norm(), 1e-9);
+  EXPECT_LE(depth, config.image_depth + 1e-9);
+}
+
 // Angle between a direction and the image plane (probe x–z plane) of a pose.
 double angleToImagePlane(const Eigen::Isometry3d& pose, const Vector3d& direction)
 {
@@ -133,7 +161,14 @@ double maxSphereNormalError(const ScanPlaneEstimator& estimator)
 TEST(Config, DefaultsAreValid)
 {
   EXPECT_NO_THROW(ScanPlaneConfig().validate());
-  EXPECT_NEAR(ScanPlaneConfig().reach(), std::hypot(0.0687, 0.0295), 1e-12);
+  EXPECT_EQ(ScanPlaneConfig().reach(), ScanPlaneConfig().image_depth);
+  EXPECT_NEAR(ScanPlaneConfig().max_tilt, 60.0 * kDegree, 1e-15);
+  ScanPlaneConfig config;
+  for (const double tilt : { 0.0, 80.0 * kDegree })
+  {
+    config.max_tilt = tilt;
+    EXPECT_NO_THROW(config.validate());
+  }
 }
 
 TEST(Config, RejectsOutOfRangeNamingTheParameter)
@@ -164,9 +199,12 @@ TEST(Config, RejectsOutOfRangeNamingTheParameter)
   config = ScanPlaneConfig();
   config.workspace_half_size = -0.05;
   expectRejected(config, "workspace_half_size");
-  config = ScanPlaneConfig();
-  config.image_half_width = 0.5;
-  expectRejected(config, "image_half_width");
+  for (const double tilt : { -0.01, 81.0 * kDegree, std::nan("") })
+  {
+    config = ScanPlaneConfig();
+    config.max_tilt = tilt;
+    expectRejected(config, "max_tilt");
+  }
   config = ScanPlaneConfig();
   config.k = 1;
   EXPECT_THROW(ScanPlaneEstimator{ config }, std::invalid_argument);
@@ -260,68 +298,89 @@ TEST(Estimate, SphereOnFlatSkinHitsTheNormalLine)
     EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
     EXPECT_LT(angleToImagePlane(plane.probe_pose, direction), 2.0 * kDegree);
     EXPECT_LT(angleBetween(to_skin, plane.inner_normal), 1e-6);  // the beam runs along −n_i
+    EXPECT_LT(incidenceOf(plane), 1e-6);
+    expectAimedAt(plane, voxel, ScanPlaneConfig());
   }
 }
 
-TEST(Estimate, ProbePoseIsARightHandedFrameShowingTheVoxel)
+TEST(Estimate, ProbePoseIsARightHandedFrameAimedAtTheVoxel)
 {
+  // Cylinder near the workspace edge: some normal lines cross the skin inside the workspace,
+  // others beyond its edge (eq. 4.9 then clips P_s to the edge).
   const ScanPlaneEstimator estimator = estimatorOn(cylinderCloud(Vector3d(0.01, 0.0, -0.14), 0.01, 0.02));
   const ScanPlaneConfig config;
+  int on_normal_line = 0;
   for (double phi = 40.0 * kDegree; phi <= 140.0 * kDegree; phi += 20.0 * kDegree)
   {
     const Vector3d voxel = Vector3d(0.01, 0.004, -0.14) + 0.01 * Vector3d(std::cos(phi), 0.0, std::sin(phi));
     const ScanPlane plane = estimator.estimate(voxel, kViewpoint);
     ASSERT_TRUE(plane.valid) << plane.reason;
-    const Eigen::Matrix3d rotation = plane.probe_pose.linear();
-    EXPECT_LT((rotation.transpose() * rotation - Eigen::Matrix3d::Identity()).norm(), 1e-9);
-    EXPECT_NEAR(rotation.determinant(), 1.0, 1e-9);
-    EXPECT_LT((rotation.col(2) - plane.skin_normal).norm(), 1e-9);
-    EXPECT_LT((plane.probe_pose.translation() - plane.skin_point).norm(), 1e-12);
-    const Vector3d in_probe = plane.probe_pose.inverse() * voxel;
-    EXPECT_NEAR(in_probe.y(), 0.0, 1e-9);  // voxel in the image plane
-    EXPECT_LE(-in_probe.z(), config.image_depth);
-    EXPECT_GE(-in_probe.z(), 0.0);
-    EXPECT_LE(std::abs(in_probe.x()), config.image_half_width);
-    EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+    expectAimedAt(plane, voxel, config);
+    if (incidenceOf(plane) < 1e-6)
+    {
+      ++on_normal_line;
+      EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 1e-6);
+    }
+    else
+      EXPECT_NEAR(plane.skin_point.x(), 0.05, 1e-9) << "phi " << phi / kDegree;  // at the workspace edge
   }
+  EXPECT_EQ(on_normal_line, 5);  // φ = 40° crosses the skin at x = 58 mm, beyond the edge
 }
 
-TEST(Estimate, SidewaysNormalFallsBackToTheClosestAngle)
+TEST(Estimate, SidewaysNormalTiltsToTheLimit)
 {
-  // Vertical wall facing +x: its normal never meets the skin (eq. 4.9 case).
-  const Vector3d wall(0.0, 0.0, -0.13);
-  const ScanPlaneEstimator estimator = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02));
+  // Vertical wall facing +x: its normal never meets the skin (eq. 4.9 case). The best aim is the
+  // largest tilt towards +x: incidence 90° − max_tilt.
+  const Vector3d wall(-0.01, 0.0, -0.13);
   const Vector3d voxel = wall + Vector3d(0.0, 0.002, 0.0);
-  const ScanPlane plane = estimator.estimate(voxel, Vector3d(0.05, 0.0, 0.0));
-  ASSERT_TRUE(plane.valid) << plane.reason;
-  EXPECT_NEAR(plane.inner_normal.x(), 1.0, 1e-4);
-  EXPECT_NEAR(plane.skin_point.z(), kSkin, 1e-12);
-  // Best reachable contact: as far along +x as the image half width allows.
   const double depth = kSkin - voxel.z();
-  const ScanPlaneConfig config;
-  EXPECT_NEAR(plane.skin_point.x() - voxel.x(), config.image_half_width, config.flat_skin_spacing);
-  EXPECT_NEAR(plane.skin_point.y(), voxel.y(), config.flat_skin_spacing);
-  EXPECT_NEAR(angleBetween(plane.skin_point - voxel, plane.inner_normal),
-              std::atan2(depth, config.image_half_width), 2.0 * kDegree);
-  EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+  for (const double max_tilt : { 60.0 * kDegree, 45.0 * kDegree, 0.0 })
+  {
+    ScanPlaneConfig config;
+    config.max_tilt = max_tilt;
+    const ScanPlaneEstimator estimator = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02), config);
+    const ScanPlane plane = estimator.estimate(voxel, Vector3d(0.05, 0.0, 0.0));
+    ASSERT_TRUE(plane.valid) << plane.reason;
+    EXPECT_NEAR(plane.inner_normal.x(), 1.0, 1e-4);
+    EXPECT_NEAR(plane.skin_point.z(), kSkin, 1e-12);
+    EXPECT_NEAR(tiltOf(plane), max_tilt, 1.0 * kDegree);
+    EXPECT_NEAR(incidenceOf(plane), 90.0 * kDegree - max_tilt, 2.0 * kDegree);
+    EXPECT_NEAR(plane.skin_point.x() - voxel.x(), depth * std::tan(max_tilt), 1e-4);
+    EXPECT_NEAR(plane.skin_point.y(), voxel.y(), 1e-4);
+    expectAimedAt(plane, voxel, config);
+  }
+  ScanPlaneConfig upright;
+  upright.max_tilt = 0.0;
+  const ScanPlane plane = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02), upright)
+                              .estimate(voxel, Vector3d(0.05, 0.0, 0.0));
+  ASSERT_TRUE(plane.valid) << plane.reason;
+  EXPECT_LT((plane.probe_pose.linear().col(2) - Vector3d::UnitZ()).norm(), 1e-9);
+  EXPECT_NEAR(incidenceOf(plane), 90.0 * kDegree, 0.5 * kDegree);
+  EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 1e-6);  // upright: the image holds n_i
 }
 
 TEST(Estimate, SidewaysNormalOnAFlatSkinCloudMatchesTheFlatSkin)
 {
   // The coarse-then-fine search over a skin cloud finds the same contact as the flat skin, to
-  // within the skin spacing (1 mm here: the image plane then holds n_i within about 1°).
-  const Vector3d wall(0.01, 0.0, -0.13);
-  ScanPlaneEstimator estimator = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02));
+  // within the skin spacing, also when only the point straight above is admissible (max_tilt 0).
+  const Vector3d wall(-0.01, 0.0, -0.13);
   const Vector3d voxel = wall + Vector3d(0.0, -0.003, 0.004);
   const Vector3d viewpoint(0.05, 0.0, 0.0);
-  const ScanPlane flat = estimator.estimate(voxel, viewpoint);
-  estimator.setSkinSurface(planeCloud(Vector3d(0.0, 0.0, kSkin), Vector3d::UnitZ(), 0.06, 0.001));
-  const ScanPlane cloud = estimator.estimate(voxel, viewpoint);
-  ASSERT_TRUE(flat.valid) << flat.reason;
-  ASSERT_TRUE(cloud.valid) << cloud.reason;
-  EXPECT_LT((cloud.skin_point - flat.skin_point).norm(), kVoxel);
-  EXPECT_LT(angleBetween(cloud.skin_normal, Vector3d::UnitZ()), 0.1 * kDegree);
-  EXPECT_LT(angleToImagePlane(cloud.probe_pose, cloud.inner_normal), 2.0 * kDegree);
+  for (const double max_tilt : { 60.0 * kDegree, 0.0 })
+  {
+    ScanPlaneConfig config;
+    config.max_tilt = max_tilt;
+    ScanPlaneEstimator estimator = estimatorOn(planeCloud(wall, Vector3d::UnitX(), 0.02), config);
+    const ScanPlane flat = estimator.estimate(voxel, viewpoint);
+    estimator.setSkinSurface(planeCloud(Vector3d(0.0, 0.0, kSkin), Vector3d::UnitZ(), 0.06, 0.001));
+    const ScanPlane cloud = estimator.estimate(voxel, viewpoint);
+    ASSERT_TRUE(flat.valid) << flat.reason;
+    ASSERT_TRUE(cloud.valid) << cloud.reason;
+    EXPECT_LT((cloud.skin_point - flat.skin_point).norm(), kVoxel);
+    EXPECT_LT(angleBetween(cloud.skin_normal, Vector3d::UnitZ()), 0.1 * kDegree);
+    EXPECT_NEAR(tiltOf(cloud), max_tilt, 1.0 * kDegree);
+    expectAimedAt(cloud, voxel, config);
+  }
 }
 
 TEST(Estimate, TiltedNormalBeyondTheWorkspaceEdgeStaysInside)
@@ -332,8 +391,11 @@ TEST(Estimate, TiltedNormalBeyondTheWorkspaceEdgeStaysInside)
   const ScanPlaneEstimator estimator = estimatorOn(planeCloud(voxel, normal, 0.015));
   const ScanPlane plane = estimator.estimate(voxel, kViewpoint);
   ASSERT_TRUE(plane.valid) << plane.reason;
-  EXPECT_NEAR(plane.skin_point.x(), 0.05, ScanPlaneConfig().flat_skin_spacing);
-  EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+  EXPECT_NEAR(plane.skin_point.x(), 0.05, 1e-9);
+  EXPECT_NEAR(plane.skin_point.y(), 0.0, ScanPlaneConfig().flat_skin_spacing);
+  // The normal line would cross at x = 62 mm; from the edge the beam is 30° − atan(5/30) ≈ 20.5° off.
+  EXPECT_NEAR(incidenceOf(plane), 30.0 * kDegree - std::atan2(0.05 - voxel.x(), kSkin - voxel.z()), 0.5 * kDegree);
+  expectAimedAt(plane, voxel, ScanPlaneConfig());
 }
 
 TEST(Estimate, SkinCloudSphereOnTheSurfaceAndNormalLine)
@@ -358,6 +420,8 @@ TEST(Estimate, SkinCloudSphereOnTheSurfaceAndNormalLine)
     const Vector3d to_skin = plane.skin_point - voxel;
     EXPECT_LT((to_skin - to_skin.dot(direction) * direction).norm(), kVoxel);
     EXPECT_LT(angleToImagePlane(plane.probe_pose, plane.inner_normal), 2.0 * kDegree);
+    EXPECT_LT(incidenceOf(plane), 2.0 * kDegree);
+    expectAimedAt(plane, voxel, ScanPlaneConfig());
   }
   estimator.useFlatSkin();
   EXPECT_FALSE(estimator.hasSkinCloud());
@@ -376,6 +440,7 @@ TEST(Estimate, TiltedSkinCloudNormalPointsUp)
   EXPECT_LT(angleBetween(plane.skin_normal, skin_normal), 1.0 * kDegree);
   EXPECT_NEAR((plane.skin_point - Vector3d(0.0, 0.0, kSkin)).dot(skin_normal), 0.0, 1e-4);
   EXPECT_NEAR(plane.skin_point.x(), 0.0, 1e-4);  // vertical normal line
+  expectAimedAt(plane, Vector3d(0.0, 0.0, -0.13), ScanPlaneConfig());
   EXPECT_THROW(estimator.setSkinSurface(Cloud::Ptr(new Cloud)), std::invalid_argument);
 }
 
@@ -391,12 +456,18 @@ TEST(Reasons, TooFewNeighbours)
 
 TEST(Reasons, NoSkinPointWithinReach)
 {
-  // Horizontal surface 0.2 m below the skin: deeper than any image reaches.
-  const Vector3d deep(0.0, 0.0, kSkin - 0.2);
-  const ScanPlane plane = estimatorOn(planeCloud(deep, Vector3d::UnitZ(), 0.02)).estimate(deep, kViewpoint);
-  EXPECT_FALSE(plane.valid);
-  EXPECT_EQ(plane.reason, reason::kNoSkinPointWithinReach);
-  EXPECT_NEAR(plane.inner_normal.z(), 1.0, 1e-4);  // the normal is still reported
+  // Horizontal surfaces deeper than the image below the skin: 0.2 m, and just past image_depth.
+  for (const double depth : { 0.2, ScanPlaneConfig().image_depth + 0.001 })
+  {
+    const Vector3d deep(0.0, 0.0, kSkin - depth);
+    const ScanPlane plane = estimatorOn(planeCloud(deep, Vector3d::UnitZ(), 0.02)).estimate(deep, kViewpoint);
+    EXPECT_FALSE(plane.valid);
+    EXPECT_EQ(plane.reason, reason::kNoSkinPointWithinReach);
+    EXPECT_NEAR(plane.inner_normal.z(), 1.0, 1e-4);  // the normal is still reported
+  }
+  // Just within the image depth straight below: valid.
+  const Vector3d deepest(0.0, 0.0, kSkin - ScanPlaneConfig().image_depth + 0.001);
+  EXPECT_TRUE(estimatorOn(planeCloud(deepest, Vector3d::UnitZ(), 0.02)).estimate(deepest, kViewpoint).valid);
 }
 
 TEST(Reasons, OutsideWorkspace)
@@ -407,19 +478,30 @@ TEST(Reasons, OutsideWorkspace)
   EXPECT_EQ(plane.reason, reason::kOutsideWorkspace);
 }
 
-TEST(Reasons, OutsideImage)
+TEST(Reasons, TiltBeyondLimit)
 {
-  // Deeper than the image but within the reach sphere of the skin.
-  const double depth = 0.5 * (ScanPlaneConfig().image_depth + ScanPlaneConfig().reach());
-  const Vector3d below(0.0, 0.0, kSkin - depth);
-  const ScanPlane too_deep = estimatorOn(planeCloud(below, Vector3d::UnitZ(), 0.02)).estimate(below, kViewpoint);
-  EXPECT_FALSE(too_deep.valid);
-  EXPECT_EQ(too_deep.reason, reason::kOutsideImage);
-  // Above the skin: no probe on the skin images it.
+  // Above the skin: no probe on the skin can aim up at it.
   const Vector3d above(0.0, 0.0, kSkin + 0.01);
   const ScanPlane outside = estimatorOn(planeCloud(above, Vector3d::UnitZ(), 0.02)).estimate(above, kViewpoint);
   EXPECT_FALSE(outside.valid);
-  EXPECT_EQ(outside.reason, reason::kOutsideImage);
+  EXPECT_EQ(outside.reason, reason::kTiltBeyondLimit);
+  // 40 mm beside the workspace and 20 mm deep: skin within reach inside the workspace, but the
+  // nearest of it is atan(40/20) = 63° from vertical, beyond 60°; with 70° allowed, valid.
+  const Vector3d beside(0.09, 0.0, kSkin - 0.02);
+  const Cloud::Ptr patch = planeCloud(beside, Vector3d::UnitZ(), 0.02);
+  const ScanPlane steep = estimatorOn(patch).estimate(beside, kViewpoint);
+  EXPECT_FALSE(steep.valid);
+  EXPECT_EQ(steep.reason, reason::kTiltBeyondLimit);
+  ScanPlaneConfig config;
+  config.max_tilt = 70.0 * kDegree;
+  const ScanPlane allowed = estimatorOn(patch, config).estimate(beside, kViewpoint);
+  ASSERT_TRUE(allowed.valid) << allowed.reason;
+  EXPECT_NEAR(allowed.skin_point.x(), 0.05, 1e-9);
+  expectAimedAt(allowed, beside, config);
+  // The same with a skin cloud.
+  ScanPlaneEstimator on_cloud = estimatorOn(patch);
+  on_cloud.setSkinSurface(planeCloud(Vector3d(0.0, 0.0, kSkin), Vector3d::UnitZ(), 0.06, 0.001));
+  EXPECT_EQ(on_cloud.estimate(beside, kViewpoint).reason, reason::kTiltBeyondLimit);
 }
 
 TEST(ProbePose, VoxelStraightBelowUsesTheInnerNormal)
@@ -432,6 +514,25 @@ TEST(ProbePose, VoxelStraightBelowUsesTheInnerNormal)
                                                             Vector3d(0, 0, -0.13), Vector3d::UnitZ());
   EXPECT_NEAR(any.linear().determinant(), 1.0, 1e-9);
   EXPECT_LT((any.linear().col(2) - Vector3d::UnitZ()).norm(), 1e-12);
+}
+
+TEST(ProbePose, TiltedAboutTheContactLine)
+{
+  // Skin tilted 20° about y, voxel 30 mm below and 10 mm to the side of the contact.
+  const Vector3d skin_normal(std::sin(20.0 * kDegree), 0.0, std::cos(20.0 * kDegree));
+  const Vector3d skin_point(0.01, 0.0, kSkin), voxel(0.0, 0.01, -0.13);
+  const Eigen::Isometry3d pose =
+      freehand_us_guide::probePose(skin_point, skin_normal, voxel, Vector3d(0.0, 1.0, 0.0));
+  const Eigen::Matrix3d rotation = pose.linear();
+  EXPECT_LT((rotation.transpose() * rotation - Eigen::Matrix3d::Identity()).norm(), 1e-12);
+  EXPECT_NEAR(rotation.determinant(), 1.0, 1e-12);
+  EXPECT_NEAR(rotation.col(0).dot(skin_normal), 0.0, 1e-12);
+  EXPECT_LT((rotation.col(2) - (skin_point - voxel).normalized()).norm(), 1e-12);
+  EXPECT_LT((pose.inverse() * voxel - Vector3d(0.0, 0.0, -(skin_point - voxel).norm())).norm(), 1e-12);
+  // Tilted about x only: n_s lies in the probe's y–z plane, y·n_s = sin(tilt).
+  const double tilt = angleBetween(rotation.col(2), skin_normal);
+  EXPECT_GT(tilt, 10.0 * kDegree);
+  EXPECT_NEAR(rotation.col(1).dot(skin_normal), std::sin(tilt), 1e-12);
 }
 
 int main(int argc, char** argv)

@@ -1,5 +1,6 @@
-// Scan-plane estimator for blurred voxels (thesis §4.4): the probe pose whose image plane
-// contains the inner-surface normal at a voxel, so that the beam meets the surface head-on.
+// Scan-plane estimator for blurred voxels (thesis §4.4): the probe pose whose central beam runs
+// through a voxel as close to the inner-surface normal there as the probe's tilt allows, so that
+// the (linear, parallel) beams meet the surface head-on.
 // ROS-free: Eigen and PCL only. Every length is in metres, every position in the frame of
 // the inner-surface cloud (map, z up).
 #pragma once
@@ -23,7 +24,7 @@ namespace reason
 inline constexpr const char* kTooFewNeighbours = "too few neighbours";
 inline constexpr const char* kNoSkinPointWithinReach = "no skin point within reach";
 inline constexpr const char* kOutsideWorkspace = "outside workspace";
-inline constexpr const char* kOutsideImage = "outside image";
+inline constexpr const char* kTiltBeyondLimit = "probe would tilt beyond max_tilt";
 }  // namespace reason
 
 // Field names are the node's private parameter names.
@@ -38,11 +39,11 @@ struct ScanPlaneConfig
   double workspace_centre_x = 0.0;     // m
   double workspace_centre_y = 0.0;     // m
   double image_depth = 0.0687;         // m, deepest imaged point below the transducer face
-  double image_half_width = 0.0295;    // m, half the lateral extent of the image
+  double max_tilt = 1.0471975511965976;  // rad, largest angle between the probe axis and n_s (60°)
 
   // Throws std::invalid_argument naming the parameter and its allowed range.
   void validate() const;
-  // Farthest a skin point can be from a voxel that its image still shows.
+  // Farthest a skin point can be from a voxel that its central beam still shows: image_depth.
   double reach() const;
 };
 
@@ -53,8 +54,8 @@ struct ScanPlane
   Eigen::Vector3d inner_normal = Eigen::Vector3d::Zero();  // n_i, towards the viewpoint
   Eigen::Vector3d skin_point = Eigen::Vector3d::Zero();    // P_s, probe contact point
   Eigen::Vector3d skin_normal = Eigen::Vector3d::Zero();   // n_s, outward
-  // Probe frame in map: origin P_s, z = n_s (up the handle), image plane = probe x–z plane
-  // through the voxel; the beam travels along −z.
+  // Probe frame in map: origin P_s, z = normalize(P_s − P_v) (up the handle; the central beam
+  // travels along −z through the voxel), x ⟂ n_s along the contact line, image plane = x–z.
   Eigen::Isometry3d probe_pose = Eigen::Isometry3d::Identity();
 };
 
@@ -91,7 +92,8 @@ private:
   // P_s and n_s for the voxel and its normal, or the reason there are none.
   Contact findContact(const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal) const;
   // Offer the search skin samples: the flat skin's grid points in a horizontal disc, or the
-  // (coarse) skin cloud points in a ball, or those within reach of the voxel.
+  // (coarse) skin cloud points in a ball, or those within reach of the voxel. Skin cloud points
+  // also offer the best aim on their tangent plane (ContactSearch::offer).
   void offerFlatSkin(const Eigen::Vector2d& centre, double radius, double spacing, ContactSearch& search) const;
   void offerSkinCloud(const Eigen::Vector3d& centre, double radius, bool coarse, ContactSearch& search) const;
   void offerWithinReach(const Eigen::Vector3d& voxel, bool coarse, ContactSearch& search) const;
@@ -108,8 +110,9 @@ private:
   double coarse_spacing_ = 0.0;  // m, of the coarse pass (skin cloud or flat grid)
 };
 
-// Probe frame at the contact point: z = skin_normal, image plane through the voxel (falls back
-// to the plane of skin_normal and inner_normal when the voxel lies straight below the contact).
+// Probe frame at the contact point aimed at the voxel: z = normalize(skin_point − voxel), tilted
+// about the contact line x = normalize(skin_normal × z), y = z × x. When the voxel lies straight
+// below along skin_normal, the image plane holds inner_normal (any plane if that is along z too).
 Eigen::Isometry3d probePose(const Eigen::Vector3d& skin_point, const Eigen::Vector3d& skin_normal,
                             const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal);
 

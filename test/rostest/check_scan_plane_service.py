@@ -1,6 +1,7 @@
 #!/usr/bin/python3
-"""rostest driver: publish an analytic inner surface (a sphere) and a skin cloud, call the
-running scan_plane_estimator's service and check its answers against the geometry."""
+"""rostest driver: publish an analytic inner surface (a sphere, a wall, patches) and a skin cloud,
+call the running scan_plane_estimator's service and check its answers against the geometry and the
+aim model (the probe's central beam runs from P_s to the voxel, tilted at most max_tilt)."""
 import subprocess
 import unittest
 
@@ -22,9 +23,13 @@ RADIUS = 0.02                          # m
 SPACING = 0.002                        # m, about one voxel between cloud points
 SKIN_HEIGHT = -0.10                    # m, the node's flat skin
 VIEWPOINT = (0.0, 0.0, 0.0)            # probe above the skin
+IMAGE_DEPTH = 0.0687                   # m, the node's default
+MAX_TILT = 0.8                         # rad, set in scan_plane_estimator.test (default 60°)
 MAX_ANGLE = np.radians(2.0)
 BESIDE = np.array([0.2, 0.0, -0.12])   # m, horizontal patch outside the 0.1 m workspace
 DEEP = np.array([0.0, 0.0, -0.30])     # m, horizontal patch deeper than the image reaches
+ABOVE = np.array([0.0, 0.04, -0.09])   # m, horizontal patch above the skin: no probe can aim up at it
+WALL = np.array([-0.045, 0.0, -0.13])  # m, vertical wall x = -45 mm, its normal +x (towards the viewpoint)
 
 
 def sphere_points(centre: np.ndarray, radius: float) -> np.ndarray:
@@ -37,11 +42,13 @@ def sphere_points(centre: np.ndarray, radius: float) -> np.ndarray:
     return centre + radius * np.stack([r * np.cos(golden), r * np.sin(golden), z], axis=-1)
 
 
-def patch_points(centre: np.ndarray, half_size: float = 0.01) -> np.ndarray:
-    """Horizontal square patch at SPACING."""
+def patch_points(centre: np.ndarray, half_size: float = 0.01, vertical: bool = False) -> np.ndarray:
+    """Horizontal (or, facing x, vertical) square patch at SPACING."""
     grid = np.arange(-half_size, half_size + 1e-9, SPACING)
-    x, y = np.meshgrid(grid, grid)
-    return centre + np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1)
+    u, v = np.meshgrid(grid, grid)
+    zero = np.zeros(u.size)
+    offsets = [zero, u.ravel(), v.ravel()] if vertical else [u.ravel(), v.ravel(), zero]
+    return centre + np.stack(offsets, axis=-1)
 
 
 def cloud_message(points: np.ndarray) -> PointCloud2:
@@ -71,7 +78,8 @@ class ScanPlaneServiceTest(unittest.TestCase):
         cls.skin = rospy.Publisher("/guide/skin_surface", PointCloud2, queue_size=1, latch=True)
         rospy.wait_for_service(SERVICE, timeout=30.0)
         cls.estimate = rospy.ServiceProxy(SERVICE, EstimateScanPlane)
-        inner = np.concatenate([sphere_points(CENTRE, RADIUS), patch_points(BESIDE), patch_points(DEEP)])
+        inner = np.concatenate([sphere_points(CENTRE, RADIUS), patch_points(BESIDE), patch_points(DEEP),
+                                patch_points(ABOVE), patch_points(WALL, vertical=True)])
         cls.inner.publish(cloud_message(inner))
         top = CENTRE + [0.0, 0.0, RADIUS]
         cls.wait_for(lambda: cls.call([top]).valid[0], "the inner surface never reached the node")
@@ -88,19 +96,27 @@ class ScanPlaneServiceTest(unittest.TestCase):
                 raise AssertionError(message)
             rospy.sleep(0.1)
 
-    def check_pose(self, response, i: int, voxel: np.ndarray):
-        """Probe z along n_s at P_s, the voxel inside the image plane, n_i in that plane."""
+    def check_pose(self, response, i: int, voxel: np.ndarray) -> np.ndarray:
+        """Probe at P_s aimed at the voxel: z = (P_s − P_v)/|P_s − P_v| within MAX_TILT of n_s, the
+        contact line x in the skin's tangent plane, the voxel on the central beam within the image
+        depth. Returns the rotation."""
         pose = response.probe_pose[i]
         q = pose.orientation
         self.assertAlmostEqual(q.x ** 2 + q.y ** 2 + q.z ** 2 + q.w ** 2, 1.0, places=6)
         rotation = matrix_from_quaternion([q.x, q.y, q.z, q.w])
-        np.testing.assert_allclose(vector(pose.position), vector(response.skin_point[i]), atol=1e-9)
-        self.assertLess(angle(rotation[:, 2], vector(response.skin_normal[i])), 1e-6)
-        in_probe = rotation.T @ (voxel - vector(pose.position))
-        self.assertAlmostEqual(in_probe[1], 0.0, places=6)
-        self.assertTrue(0.0 <= -in_probe[2] <= 0.0687 + 1e-9, f"depth {-in_probe[2]}")
-        self.assertLessEqual(abs(in_probe[0]), 0.0295 + 1e-9)
-        self.assertLess(np.arcsin(min(1.0, abs(rotation[:, 1] @ vector(response.inner_normal[i])))), MAX_ANGLE)
+        np.testing.assert_allclose(rotation.T @ rotation, np.eye(3), atol=1e-9)
+        self.assertAlmostEqual(np.linalg.det(rotation), 1.0, places=9)
+        skin_point = vector(response.skin_point[i])
+        skin_normal = vector(response.skin_normal[i])
+        np.testing.assert_allclose(vector(pose.position), skin_point, atol=1e-9)
+        offset = skin_point - voxel
+        depth = np.linalg.norm(offset)
+        self.assertLess(angle(rotation[:, 2], offset), 1e-6)
+        self.assertLessEqual(angle(rotation[:, 2], skin_normal), MAX_TILT + 1e-6)
+        self.assertAlmostEqual(rotation[:, 0] @ skin_normal, 0.0, places=6)
+        np.testing.assert_allclose(rotation.T @ (voxel - skin_point), [0.0, 0.0, -depth], atol=1e-6)
+        self.assertLessEqual(depth, IMAGE_DEPTH + 1e-9)
+        return rotation
 
     def test_sphere_on_flat_skin(self):
         directions = upper_directions()
@@ -118,7 +134,21 @@ class ScanPlaneServiceTest(unittest.TestCase):
             offset = skin_point - voxel  # on the true normal line within one voxel
             self.assertLess(np.linalg.norm(offset - (offset @ direction) * direction), SPACING)
             self.assertLess(angle(vector(response.skin_normal[i]), np.array([0.0, 0.0, 1.0])), 1e-6)
-            self.check_pose(response, i, voxel)
+            rotation = self.check_pose(response, i, voxel)
+            self.assertLess(angle(rotation[:, 2], normal), 1e-6)  # the beams run along -n_i
+
+    def test_wall_tilts_to_the_limit(self):
+        """A vertical wall's normal never meets the skin: the probe tilts MAX_TILT towards it."""
+        voxel = WALL + [0.0, 0.002, 0.0]
+        response = self.call([voxel])
+        self.assertTrue(response.valid[0], response.reason[0])
+        normal = vector(response.inner_normal[0])
+        self.assertLess(angle(normal, np.array([1.0, 0.0, 0.0])), MAX_ANGLE)
+        rotation = self.check_pose(response, 0, voxel)
+        self.assertAlmostEqual(angle(rotation[:, 2], np.array([0.0, 0.0, 1.0])), MAX_TILT, delta=np.radians(1.0))
+        self.assertAlmostEqual(angle(rotation[:, 2], normal), np.pi / 2 - MAX_TILT, delta=MAX_ANGLE)
+        expected_x = voxel[0] + (SKIN_HEIGHT - voxel[2]) * np.tan(MAX_TILT)
+        self.assertAlmostEqual(vector(response.skin_point[0])[0], expected_x, delta=1e-4)
 
     def test_normals_face_the_viewpoint(self):
         voxel = CENTRE + [RADIUS, 0.0, 0.0]
@@ -128,12 +158,12 @@ class ScanPlaneServiceTest(unittest.TestCase):
             self.assertLess(angle(np.abs(normal), np.array([1.0, 0.0, 0.0])), MAX_ANGLE)
 
     def test_invalid_reasons(self):
-        voxels = [CENTRE + [0.0, 0.0, 0.05], BESIDE, DEEP]
+        voxels = [CENTRE + [0.0, 0.0, 0.05], BESIDE, DEEP, ABOVE]
         response = self.call(voxels)
-        self.assertEqual(list(response.valid), [False, False, False])
-        self.assertEqual(list(response.reason),
-                         ["too few neighbours", "outside workspace", "no skin point within reach"])
-        self.assertEqual(len(response.probe_pose), 3)
+        self.assertEqual(list(response.valid), [False, False, False, False])
+        self.assertEqual(list(response.reason), ["too few neighbours", "outside workspace",
+                                                 "no skin point within reach", "probe would tilt beyond max_tilt"])
+        self.assertEqual(len(response.probe_pose), 4)
         self.assertLess(angle(vector(response.inner_normal[1]), np.array([0.0, 0.0, 1.0])), MAX_ANGLE)
         self.assertEqual(len(self.call([]).valid), 0)
 
@@ -161,10 +191,13 @@ class ScanPlaneServiceTest(unittest.TestCase):
     def test_bad_parameter_stops_the_node(self):
         (binary,) = find_in_workspaces(project="freehand_us_guide", path="scan_plane_estimator_node",
                                        first_match_only=True)
-        result = subprocess.run([binary, "__name:=bad_estimator", "_min_neighbours:=50"],
-                                capture_output=True, text=True, timeout=30)
-        self.assertNotEqual(result.returncode, 0)
-        self.assertIn("min_neighbours must be in [3, 20]", result.stdout + result.stderr)
+        cases = [("_min_neighbours:=50", "min_neighbours must be in [3, 20]"),
+                 ("_max_tilt:=1.5", "max_tilt must be in [0, 1.39626] rad, got 1.5")]
+        for i, (argument, message) in enumerate(cases):  # a private parameter stays on the server: one name each
+            result = subprocess.run([binary, f"__name:=bad_estimator_{i}", argument],
+                                    capture_output=True, text=True, timeout=30)
+            self.assertNotEqual(result.returncode, 0)
+            self.assertIn(message, result.stdout + result.stderr)
 
 
 if __name__ == "__main__":

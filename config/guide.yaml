@@ -42,7 +42,7 @@ session:
   auto_complete: true
   max_refine_paths: 3
   refine_tilt: 0.17453292519943295  # 10°
-  refine_max_angle: 0.5235987755982988  # 30°: REFINE views at most this far off the normal
+  refine_max_angle: 0.6981317007977318  # 40°: REFINE views at most this far off the normal
   max_attempts: 2            # paths predicting a voxel visible before it stops attracting the planner
   completion:
     position_tolerance: 0.008

@@ -88,6 +88,18 @@ def test_refine_paths_are_queued_and_done_after():
     assert session.complete_current("operator") is None and session.phase == Phase.DONE
 
 
+def test_a_refine_pose_at_the_tilt_limit_rocks_only_back_from_it():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    planner = Planner(GEOMETRY)
+    session = GuideSession(voxel_map, planner)
+    session.phase = Phase.BLURRED
+    limit = planner.config.max_tilt
+    path = session.start_refine([make_pose(rot_z(0.4) @ rot_x(limit), [0.0, 0.0, -0.1])], [5.0])
+    tilts = [np.arccos(np.clip(p[2, 2], -1.0, 1.0)) for p in path.poses]
+    assert len(path.poses) == 2
+    assert max(tilts) == pytest.approx(limit) and min(tilts) == pytest.approx(limit - session.config.refine_tilt)
+
+
 def test_session_config_is_validated():
     with pytest.raises(ValueError, match="coverage_threshold"):
         SessionConfig(coverage_threshold=1.5).validate()

@@ -37,7 +37,9 @@ class SessionConfig:
     auto_complete: bool = True           # detect path completion from the tracked pose
     max_refine_paths: int = 3            # REFINE paths in the blurred phase
     refine_tilt: float = math.radians(10.0)  # REFINE paths rock the probe this much about the pose
-    refine_max_angle: float = math.radians(30.0)  # REFINE views at most this far off the surface normal
+    # REFINE views at most this far off the surface normal: 40° leaves room to the 60° grazing
+    # limit for the rock and the operator's wobble, and admits vertical walls seen at the 60° tilt.
+    refine_max_angle: float = math.radians(40.0)
     max_attempts: int = 2                # paths that predicted a voxel visible before it stops attracting
     completion: CompletionConfig = field(default_factory=CompletionConfig)
 
@@ -172,10 +174,15 @@ class GuideSession:
         return self._suggest(path, self.last_planning_time)
 
     def start_refine(self, probe_poses: list[np.ndarray], gains: list[float]) -> ScanPath | None:
-        """Queue REFINE paths (a short rock about each pose) for the blurred phase; suggest the first."""
+        """Queue REFINE paths (a short rock about each pose) for the blurred phase; suggest the first.
+
+        A pose at the tilt limit rocks only back from it: the probe never tilts beyond the
+        planner's max_tilt."""
         tilt = self.config.refine_tilt
+        limit = math.cos(self.planner.config.max_tilt) - 1e-9
         for pose, gain in list(zip(probe_poses, gains))[: self.config.max_refine_paths]:
-            poses = [pose @ make_pose(rot_x(a), np.zeros(3)) for a in (-tilt, 0.0, tilt)]
+            rocked = [pose @ make_pose(rot_x(a), np.zeros(3)) for a in (-tilt, 0.0, tilt)]
+            poses = [p for p in rocked if p is rocked[1] or p[2, 2] >= limit]   # cos of the tilt from upright
             self.refine_queue.append(ScanPath(id=self._new_id(), kind=PathKind.REFINE, poses=poses, anchor=pose,
                                               expected_gain=gain,
                                               description=f"refine: rock ±{math.degrees(tilt):.0f}° about the "

@@ -67,10 +67,15 @@ class OperatorNode:
             camera = self.operator.tracked_pose(t) @ self.camera_from_probe
             true_pose = self.operator.true_pose(t)
             finished = self.operator.finished(t)
-        self.broadcaster.sendTransform([
-            matrix_to_transform(camera, frames.map, frames.camera, now),
-            matrix_to_transform(true_pose, frames.map, self.true_frame, now),
-        ])
+        try:
+            self.broadcaster.sendTransform([
+                matrix_to_transform(camera, frames.map, frames.camera, now),
+                matrix_to_transform(true_pose, frames.map, self.true_frame, now),
+            ])
+        except rospy.ROSException:
+            if rospy.is_shutdown():
+                return                  # the timer fired while the node was closing its topics
+            raise
         if self.path_id is None or self.path_id in self.confirmed or not finished:
             return
         self.finished_since = self.finished_since or t

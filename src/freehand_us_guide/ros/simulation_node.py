@@ -53,7 +53,12 @@ class SimulationNode:
         except ValueError as error:     # a NaN or absurd pose: skip the frame, keep the timer alive
             rospy.logwarn_throttle(2.0, f"simulation_node: no image for pose at {stamp.to_sec():.3f}: {error}")
             return
-        self.publisher.publish(array_to_image(image, self.probe.frames.image, stamp))
+        try:
+            self.publisher.publish(array_to_image(image, self.probe.frames.image, stamp))
+        except rospy.ROSException:
+            if rospy.is_shutdown():
+                return                  # the timer fired while the node was closing its topics
+            raise
         self.frames += 1
 
     def run(self) -> None:

@@ -27,6 +27,7 @@ STRATEGY_ORDER = ("guided", "single_resolution", "raster", "random", "initial_on
 COLUMNS = (("coverage_reachable", "coverage of reachable %", 100.0, "{:.1f}"),
            ("coverage_under_obstacles", "under obstacles %", 100.0, "{:.1f}"),
            ("blurred", "blurred left", 1.0, "{:.0f}"),
+           ("weak", "weak left", 1.0, "{:.0f}"),
            ("actions", "actions", 1.0, "{:.0f}"),
            ("probe_travel", "probe travel m", 1.0, "{:.2f}"),
            ("session_time", "session time s", 1.0, "{:.0f}"),

@@ -1,9 +1,13 @@
 #!/usr/bin/python3
-"""rostest driver: the blurred phase's REFINE paths make blurred voxels clear (thesis §4.4).
+"""rostest driver: the blurred phase's REFINE paths make the blurred voxels they aim at clear
+(thesis §4.4).
 
 The session re-aims right after the initial scan (session/max_paths 0), when the upright sweep
 has left inclusion walls seen only at grazing incidence; summary.json says how many blurred
-voxels the phase aimed at and how many of them are still blurred at the end.
+voxels the phase aimed at and how many of them are still blurred at the end. The map's total
+is not asserted here: with a fifth of the region still unknown, the tilted REFINE views also
+see boundaries for the first time, some at grazing incidence (18 targets, 17 cleared, 58
+blurred at the end in one run; 47 targets, 45 cleared, 4 at the end in another).
 """
 import json
 import os
@@ -45,8 +49,8 @@ class BlurredPhaseTest(unittest.TestCase):
         rospy.loginfo(f"blurred phase: {refine} REFINE paths; {targets - left} of {targets} targets cleared; "
                       f"blurred voxels {before} → {after}")
         self.assertGreaterEqual(targets, rospy.get_param("~min_targets"))
-        self.assertLessEqual(left, (1.0 - rospy.get_param("~min_cleared_fraction")) * targets)
-        self.assertLess(after, before, "the blurred phase did not lower the number of blurred voxels")
+        self.assertLessEqual(left, (1.0 - rospy.get_param("~min_cleared_fraction")) * targets,
+                             f"only {targets - left} of {targets} blurred voxels aimed at were cleared")
         self.assertTrue(self.statuses and self.statuses[-1].phase == "DONE")
 
 

@@ -89,7 +89,6 @@ class VoxelMap:
         """Fraction of voxels that are known (any state but unknown)."""
         return 1.0 - np.count_nonzero(self.state == voxel_state.UNKNOWN) / self.size
 
-
     def inclusion_boundary(self) -> np.ndarray:
         """Centres of inclusion voxels with a known non-inclusion 6-neighbour: the inner surface."""
         inclusion = self.state == voxel_state.INCLUSION

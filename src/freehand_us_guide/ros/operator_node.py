@@ -21,6 +21,7 @@ from ..simulation.operator import OperatorConfig, SimulatedOperator
 from ..validation import check_range
 from .conversions import matrix_to_transform, msg_to_scan_path
 from .params import read_config, read_probe_setup
+from .timer_publish import publish_unless_shutdown
 
 
 class OperatorNode:
@@ -67,15 +68,10 @@ class OperatorNode:
             camera = self.operator.tracked_pose(t) @ self.camera_from_probe
             true_pose = self.operator.true_pose(t)
             finished = self.operator.finished(t)
-        try:
-            self.broadcaster.sendTransform([
+        if not publish_unless_shutdown(self.broadcaster.sendTransform, [
                 matrix_to_transform(camera, frames.map, frames.camera, now),
-                matrix_to_transform(true_pose, frames.map, self.true_frame, now),
-            ])
-        except rospy.ROSException:
-            if rospy.is_shutdown():
-                return                  # the timer fired while the node was closing its topics
-            raise
+                matrix_to_transform(true_pose, frames.map, self.true_frame, now)]):
+            return
         if self.path_id is None or self.path_id in self.confirmed or not finished:
             return
         self.finished_since = self.finished_since or t

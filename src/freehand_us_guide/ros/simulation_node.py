@@ -15,6 +15,7 @@ from ..simulation.phantom import load_phantom
 from ..validation import check_range
 from .conversions import array_to_image, transform_to_matrix
 from .params import read_config, read_probe_setup
+from .timer_publish import publish_unless_shutdown
 
 
 class SimulationNode:
@@ -53,12 +54,8 @@ class SimulationNode:
         except ValueError as error:     # a NaN or absurd pose: skip the frame, keep the timer alive
             rospy.logwarn_throttle(2.0, f"simulation_node: no image for pose at {stamp.to_sec():.3f}: {error}")
             return
-        try:
-            self.publisher.publish(array_to_image(image, self.probe.frames.image, stamp))
-        except rospy.ROSException:
-            if rospy.is_shutdown():
-                return                  # the timer fired while the node was closing its topics
-            raise
+        if not publish_unless_shutdown(self.publisher.publish, array_to_image(image, self.probe.frames.image, stamp)):
+            return
         self.frames += 1
 
     def run(self) -> None:

@@ -60,14 +60,35 @@ def test_bright_speckle_grains_are_not_inclusion_but_reflective_tissue_is():
     assert (thesis_rule == voxel_state.INCLUSION)[outside].mean() > 0.05
 
 
-def test_weak_signal_is_weak_but_known_and_not_blurred():
+def test_a_dark_pocket_with_signal_below_is_weak_but_known_and_not_blurred():
     image = speckle()
-    image[300:, :] = 2                     # signal lost to attenuation without an obstacle above
+    image[300:360, :] = 2                  # a dark band the beams cross: tissue below returns echoes
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
-    assert labels.weak[320:, 20:-20].all()
-    assert (labels.states[320:, 20:-20] == voxel_state.BACKGROUND).all()
-    assert labels.weak[:280].mean() < 0.01
-    assert not labels.blurred[320:].any()  # no boundary to re-aim at
+    assert labels.weak[310:350, 20:-20].all()
+    assert (labels.states[310:350, 20:-20] == voxel_state.BACKGROUND).all()
+    assert labels.weak[:290].mean() < 0.01 and labels.weak[370:].mean() < 0.01
+    assert not labels.shadow.any()
+    assert not labels.blurred[300:360].any()  # no boundary to re-aim at
+
+
+def test_signal_lost_to_the_bottom_of_the_image_is_unobserved():
+    image = speckle()
+    image[300:, :] = 2                     # no echo ever comes back below row 300
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    assert labels.shadow[310:].all() and (labels.states[310:] == voxel_state.UNKNOWN).all()
+    assert not labels.weak[310:].any()
+    assert not labels.shadow[:290].any()
+
+
+def test_the_shadow_of_an_obstacle_met_obliquely_is_unobserved():
+    image = speckle()
+    image[100:104, 150:250] = 90           # a reflector whose specular echo went elsewhere: dim
+    image[104:, 150:250] = 1               # but nothing passes it
+    labels = ImageAnalyzer(GEOMETRY).analyze(image)
+    assert not (labels.states == voxel_state.OBSTACLE).any()    # too dim for the column rule
+    assert (labels.states[110:, 160:240] == voxel_state.UNKNOWN).all()
+    assert not labels.weak[:, 160:240].any()
+    assert (labels.states[110:, :140] != voxel_state.UNKNOWN).all()
 
 
 def test_grazing_boundary_is_blurred_normal_boundary_is_not():
@@ -111,9 +132,9 @@ def test_a_dark_run_too_far_below_the_echo_is_not_its_shadow():
     image[170:, 150:250] = 0
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
     assert not (labels.states == voxel_state.OBSTACLE).any()
-    assert not labels.shadow.any()
-    # Under the noise floor, outside any shadow: observed, but weak.
-    assert labels.weak[200:, 160:240].all() and (labels.states[200:, 160:240] == voxel_state.BACKGROUND).all()
+    # Not the echo's shadow, but no signal comes back from below: unobserved all the same.
+    assert not labels.shadow[:165].any() and labels.shadow[175:, 160:240].all()
+    assert (labels.states[110:165, 160:240] != voxel_state.UNKNOWN).all()
 
 
 def test_obstacle_thickness_limits_are_validated():

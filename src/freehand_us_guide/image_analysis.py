@@ -4,13 +4,16 @@
   after at most its ring-down, by a dark run (area B). Area A (the echo and its ring-down) is
   the obstacle; everything below it is its acoustic *shadow*: no evidence of anything, so it
   must not mark voxels known.
+- signal lost: below a column's last pixel with signal the beam returned nothing; shadow too,
+  whether an obstacle the column rule missed, attenuation or poor coupling took the energy.
 - inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis) and the local
   mean is above a floor, which isolated bright speckle grains do not raise.
 - background: everything else that carries data.
 - blurred (see docs/image_analysis.md): an inclusion boundary met by the beam at grazing
   incidence; a view along the boundary's normal would resolve it (thesis §4.4).
-- weak: the local signal is under a noise floor without a detected obstacle above (lost to
-  attenuation). Observed but unreliable like blurred; re-aiming along a normal cannot help it.
+- weak: the local signal is under a noise floor, with signal again deeper in the column (a dark
+  pocket the beam crossed). Observed but unreliable like blurred; re-aiming along a normal
+  cannot help it.
 """
 from __future__ import annotations
 
@@ -98,11 +101,12 @@ class ImageAnalyzer:
             # raises the local mean (the thesis added row and column criteria for the same reason).
             size = (cfg.inclusion_mean_window, cfg.inclusion_mean_window)
             inclusion &= cv2.blur(image, size) > cfg.inclusion_mean
+        local_mean = cv2.blur(image.astype(np.float32), (cfg.weak_signal_window, cfg.weak_signal_window))
+        shadow |= self._signal_lost(local_mean) & ~obstacle
         states = np.where(inclusion, voxel_state.INCLUSION, voxel_state.BACKGROUND).astype(np.uint8)
         states[obstacle] = voxel_state.OBSTACLE
         states[shadow | ~self._valid] = voxel_state.UNKNOWN
 
-        local_mean = cv2.blur(image.astype(np.float32), (cfg.weak_signal_window, cfg.weak_signal_window))
         known = states != voxel_state.UNKNOWN
         weak = (local_mean < cfg.weak_signal) & ~inclusion & known
         blurred = self._grazing_boundary(inclusion) & known
@@ -145,6 +149,17 @@ class ImageAnalyzer:
         obstacle[:, columns] = (self._rows >= top) & (self._rows < bottom)
         shadow[:, columns] = self._rows >= bottom
         return shadow, obstacle
+
+    def _signal_lost(self, local_mean: np.ndarray) -> np.ndarray:
+        """Pixels below their column's last pixel with signal (local mean ≥ ``weak_signal``).
+
+        A beam that never returns an echo again has lost its energy, to an obstacle whose echo
+        the column rule missed (met obliquely, its specular echo goes elsewhere), to attenuation
+        or to poor coupling; what lies below its last echo was not seen.
+        """
+        signal = (local_mean >= self.config.weak_signal) & self._valid
+        last = np.where(signal.any(axis=0), self.geometry.rows - 1 - np.argmax(signal[::-1], axis=0), -1)
+        return self._rows > last[None, :]
 
     def _grazing_boundary(self, inclusion: np.ndarray) -> np.ndarray:
         """Inclusion boundary pixels whose in-plane normal is more than grazing_angle off the beam.

@@ -1,5 +1,8 @@
 """The short evaluation: one phantom, one seed, 5 mm, through the real launch file.
 
+The phantom is test/data/phantom_slab.yaml, given as a file like a user's own: on the built-in
+phantoms every tissue voxel is reachable at 5 mm, so "reachable ⊇ covered" could not fail there.
+
 Needs a built, sourced workspace and a few minutes, so the unit-test run skips it; run it with
 FREEHAND_US_GUIDE_INTEGRATION=1 /usr/bin/python3 -m pytest test/integration -q -p no:cacheprovider
 """
@@ -13,7 +16,8 @@ import pytest
 pytestmark = pytest.mark.skipif(os.environ.get("FREEHAND_US_GUIDE_INTEGRATION") != "1",
                                 reason="integration test: set FREEHAND_US_GUIDE_INTEGRATION=1 in a sourced workspace")
 
-KEY = "thesis-guided-5mm-seed1"
+PHANTOM = pathlib.Path(__file__).resolve().parents[1] / "data" / "phantom_slab.yaml"
+KEY = "slab-guided-5mm-seed1"
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +25,7 @@ def evaluation(tmp_path_factory):
     from freehand_us_guide.evaluation import cli
 
     folder = tmp_path_factory.mktemp("evaluation")
-    argv = ["--phantoms", "thesis", "--strategies", "guided", "--voxel-sizes", "0.005", "--seeds", "1",
+    argv = ["--phantoms", str(PHANTOM), "--strategies", "guided", "--voxel-sizes", "0.005", "--seeds", "1",
             "--out", str(folder / "out"), "--cache-dir", str(folder / "cache"), "--timeout", "600"]
     assert cli.main(argv) == 0
     records = json.loads((folder / "out" / "runs.json").read_text())
@@ -35,7 +39,7 @@ def test_the_session_completes_and_is_scored(evaluation):
     m = record["metrics"]
     assert m["phase"] == "DONE" and m["actions"] >= 2
     assert m["coverage"] == pytest.approx(m["map_coverage_reported"])
-    assert (folder / "out" / "report.md").read_text().count("| thesis | 5 | guided | 1/1 |") == 1
+    assert (folder / "out" / "report.md").read_text().count("| slab | 5 | guided | 1/1 |") == 1
 
 
 def test_coverage_is_a_fraction_that_never_decreases(evaluation):
@@ -50,6 +54,14 @@ def test_coverage_is_a_fraction_that_never_decreases(evaluation):
 
 
 def test_the_reachable_set_holds_every_covered_voxel(evaluation):
+    """Every voxel the map knows lies within one voxel of the reachable set, or is obstacle.
+
+    One voxel of slack: the reachable set samples the fan's tilts in 5° and the yaws in 6°
+    steps, while the simulated hand wobbles by 1° and the tracker drifts by millimetres. Known
+    obstacle voxels beyond it are the plate's inside, labelled from the thickness of its echo.
+    """
+    from scipy.ndimage import binary_dilation
+
     from freehand_us_guide import voxel_state
     from freehand_us_guide.evaluation import runner
 
@@ -62,7 +74,12 @@ def test_the_reachable_set_holds_every_covered_voxel(evaluation):
                                  str(package / "config/guide.yaml"), str(package / "config/probe.yaml"),
                                  cache_dir=str(pathlib.Path(record["run_dir"]).parents[2] / "cache"))
     truth = runner.ground_truth_for(spec, config)
-    for snapshot in runner.load_snapshots(pathlib.Path(record["run_dir"])):
-        covered = snapshot.state != voxel_state.UNKNOWN
-        assert not (covered & ~truth.reachable).any()
-    assert record["metrics"]["curve_known_unreachable"] == [0] * record["metrics"]["actions"]
+    tissue = truth.states != voxel_state.OBSTACLE
+    beyond_reach = ~binary_dilation(truth.reachable, np.ones((3, 3, 3), bool)) & tissue
+    assert beyond_reach.sum() >= 100        # the plate hides tissue from every admissible pose
+    snapshots = runner.load_snapshots(pathlib.Path(record["run_dir"]))
+    assert len(snapshots) == record["metrics"]["actions"]
+    for snapshot in snapshots:
+        known = snapshot.state != voxel_state.UNKNOWN
+        assert not (known & beyond_reach).any(), f"{(known & beyond_reach).sum()} unreachable tissue voxels known"
+    assert known.sum() > 0.5 * truth.reachable.sum()

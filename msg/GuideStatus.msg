@@ -7,7 +7,7 @@ uint32 voxels_background
 uint32 voxels_inclusion
 uint32 voxels_obstacle
 uint32 voxels_blurred           # known voxels whose boundary was seen only at grazing incidence
-uint32 voxels_weak              # known voxels seen only under the noise floor (attenuated)
+uint32 voxels_weak              # known voxels seen only under the noise floor, with echoes from below
 uint32 images_registered
 uint32 paths_suggested
 uint32 paths_completed

@@ -15,7 +15,7 @@ analysis:                    # B-mode classification (thesis §4.2, §5.1.5; doc
   obstacle_max_depth: 0.05
   shadow_intensity: 12.0
   shadow_length: 0.005
-  weak_signal: 6.0
+  weak_signal: 6.0          # 9×9 mean below this is no signal: weak, or unknown below the last echo
   weak_signal_window: 9
   grazing_angle: 1.0472
   contact_min_mean: 1.0

@@ -125,7 +125,7 @@ def test_an_echo_that_rings_down_before_its_shadow_is_one_obstacle():
     assert not obstacle[:, :145].any() and not obstacle[:, 255:].any()
 
 
-def test_a_dark_run_too_far_below_the_echo_is_not_its_shadow():
+def test_a_dark_run_too_far_below_the_echo_is_no_obstacle_but_unobserved():
     image = speckle()
     image[100:106, 150:250] = 230
     image[106:170, 150:250] = 60                          # 9.6 mm of tissue, then dark

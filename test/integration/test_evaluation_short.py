@@ -54,7 +54,7 @@ def test_coverage_is_a_fraction_that_never_decreases(evaluation):
 
 
 def test_the_reachable_set_holds_every_covered_voxel(evaluation):
-    """Every voxel the map knows lies within one voxel of the reachable set, or is obstacle.
+    """Known tissue lies within one voxel of the reachable set (all but 5 %) and always within two.
 
     One voxel of slack: the reachable set samples the fan's tilts in 5° and the yaws in 6°
     steps, while the simulated hand wobbles by 1° and the tracker drifts by millimetres. Known
@@ -76,10 +76,16 @@ def test_the_reachable_set_holds_every_covered_voxel(evaluation):
     truth = runner.ground_truth_for(spec, config)
     tissue = truth.states != voxel_state.OBSTACLE
     beyond_reach = ~binary_dilation(truth.reachable, np.ones((3, 3, 3), bool)) & tissue
+    far_beyond_reach = ~binary_dilation(truth.reachable, np.ones((3, 3, 3), bool), iterations=2) & tissue
     assert beyond_reach.sum() >= 100        # the plate hides tissue from every admissible pose
     snapshots = runner.load_snapshots(pathlib.Path(record["run_dir"]))
     assert len(snapshots) == record["metrics"]["actions"]
     for snapshot in snapshots:
         known = snapshot.state != voxel_state.UNKNOWN
-        assert not (known & beyond_reach).any(), f"{(known & beyond_reach).sum()} unreachable tissue voxels known"
+        # A fan tilted 60° reaches the RoI floor after ~120 mm, where half a 5° sampling step is
+        # ~5 mm: a few floor voxels can fall in a gap of the sampled set. The analysis without the
+        # signal-lost rule knew 63 of the 136 (46 %).
+        assert (known & beyond_reach).sum() <= 0.05 * beyond_reach.sum(), \
+            f"{(known & beyond_reach).sum()} of {beyond_reach.sum()} unreachable tissue voxels known"
+        assert not (known & far_beyond_reach).any()
     assert known.sum() > 0.5 * truth.reachable.sum()

@@ -75,8 +75,10 @@ def test_the_reachable_set_holds_every_covered_voxel(evaluation):
                                  cache_dir=str(pathlib.Path(record["run_dir"]).parents[2] / "cache"))
     truth = runner.ground_truth_for(spec, config)
     tissue = truth.states != voxel_state.OBSTACLE
-    beyond_reach = ~binary_dilation(truth.reachable, np.ones((3, 3, 3), bool)) & tissue
-    far_beyond_reach = ~binary_dilation(truth.reachable, np.ones((3, 3, 3), bool), iterations=2) & tissue
+    cube = np.ones((3, 3, 3), bool)
+    near_reach = binary_dilation(truth.reachable, cube)
+    beyond_reach = ~near_reach & tissue
+    far_beyond_reach = ~binary_dilation(near_reach, cube) & tissue
     assert beyond_reach.sum() >= 100        # the plate hides tissue from every admissible pose
     snapshots = runner.load_snapshots(pathlib.Path(record["run_dir"]))
     assert len(snapshots) == record["metrics"]["actions"]
@@ -87,5 +89,5 @@ def test_the_reachable_set_holds_every_covered_voxel(evaluation):
         # signal-lost rule knew 63 of the 136 (46 %).
         assert (known & beyond_reach).sum() <= 0.05 * beyond_reach.sum(), \
             f"{(known & beyond_reach).sum()} of {beyond_reach.sum()} unreachable tissue voxels known"
-        assert not (known & far_beyond_reach).any()
+        assert not (known & far_beyond_reach).any(), f"{(known & far_beyond_reach).sum()} known two voxels out"
     assert known.sum() > 0.5 * truth.reachable.sum()

@@ -52,18 +52,41 @@ def matrix_to_transform(matrix: np.ndarray, parent: str, child: str, stamp) -> T
     return message
 
 
-def image_to_array(message: Image, rows: int, columns: int) -> np.ndarray:
-    """uint8 (rows, columns) view of a mono8 image; raises InvalidInput when it does not fit."""
-    if message.encoding != "mono8":
-        raise InvalidInput("bad_encoding", f"encoding '{message.encoding}', expected 'mono8'")
+GREY_ENCODINGS = ("mono8", "8UC1")
+COLOUR_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}
+
+
+def image_to_array(message: Image, rows: int | None = None, columns: int | None = None,
+                   grey: bool = False) -> np.ndarray:
+    """uint8 (rows, columns) view of a mono8 image; raises InvalidInput when it does not fit.
+
+    ``rows``/``columns`` None accept any size. ``grey`` also accepts 8UC1 and the 8-bit colour
+    encodings (rgb8, bgr8, rgba8, bgra8), converted to grey (a copy); 16-bit images stay refused.
+    """
+    encoding = message.encoding
+    channels = 1
+    if grey and encoding in COLOUR_ENCODINGS:
+        channels = COLOUR_ENCODINGS[encoding]
+    elif encoding != "mono8" and not (grey and encoding in GREY_ENCODINGS):
+        accepted = ", ".join(GREY_ENCODINGS + tuple(COLOUR_ENCODINGS)) if grey else "mono8"
+        raise InvalidInput("bad_encoding", f"encoding '{encoding}', expected {accepted}"
+                           + (" (16-bit images are not supported)" if "16" in encoding else ""))
     if message.height == 0 or message.width == 0 or len(message.data) == 0:
         raise InvalidInput("empty_image", "image has no pixels")
-    if (message.height, message.width) != (rows, columns):
+    if rows is not None and columns is not None and (message.height, message.width) != (rows, columns):
         raise InvalidInput("bad_size", f"{message.height}×{message.width}, expected {rows}×{columns}")
-    if message.step < message.width or len(message.data) < message.step * message.height:
+    if message.step < message.width * channels or len(message.data) < message.step * message.height:
         raise InvalidInput("bad_size", f"step {message.step} and {len(message.data)} bytes do not fit")
-    data = np.frombuffer(message.data, dtype=np.uint8).reshape(message.height, message.step)
-    return data[:, :message.width]
+    data = np.frombuffer(message.data, dtype=np.uint8, count=message.step * message.height)
+    data = data.reshape(message.height, message.step)
+    if channels == 1:
+        return data[:, :message.width]
+    pixels = data[:, :message.width * channels].reshape(message.height, message.width, channels)
+    weights = np.array([0.299, 0.587, 0.114])   # ITU-R BT.601 luma, as cv2.cvtColor
+    if encoding.startswith("bgr"):
+        weights = weights[::-1]
+    grey_image = pixels[..., :3].astype(np.float32) @ weights.astype(np.float32)
+    return np.clip(np.rint(grey_image), 0, 255).astype(np.uint8)
 
 
 def array_to_image(array: np.ndarray, frame_id: str, stamp) -> Image:

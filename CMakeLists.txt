@@ -52,7 +52,7 @@ endif()
 
 catkin_install_python(PROGRAMS
   scripts/calculation_node scripts/simulation_node scripts/operator_node scripts/probe_frames
-  scripts/bench scripts/confirm scripts/demo scripts/evaluate scripts/reconstruct scripts/sim2d
+  scripts/analyze scripts/bench scripts/confirm scripts/demo scripts/evaluate scripts/reconstruct scripts/sim2d
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY config launch meshes rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})

@@ -53,6 +53,7 @@ endif()
 catkin_install_python(PROGRAMS
   scripts/calculation_node scripts/simulation_node scripts/operator_node scripts/probe_frames
   scripts/analyze scripts/bench scripts/confirm scripts/demo scripts/evaluate scripts/reconstruct scripts/sim2d
+  scripts/replay scripts/igtl_bridge scripts/video_source scripts/tcp_stream
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY config launch meshes rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})

@@ -5,18 +5,24 @@ roi:                         # region of interest, an axis-aligned box in map (t
   voxel_size: 0.002          # overridden by guide.launch voxel_size:=...
   priority_boxes: []         # [[xmin, ymin, zmin, xmax, ymax, zmax], ...] score higher
 analysis:                    # B-mode classification (thesis §4.2, §5.1.5; docs/image_analysis.md)
-  inclusion_threshold: 60
-  inclusion_window: 5
-  inclusion_mean: 45.0       # and the 15×15 mean above this (0: the thesis rule alone)
-  inclusion_mean_window: 15
-  obstacle_intensity: 150
+  # Levels are fractions between the frame's own noise floor (0) and bright level (1), contrasts
+  # multiples of its tissue level: no absolute grey level, so any scanner's gain works.
+  analysis_spacing: 0.00015  # m, frames are averaged down to about this pixel size first
+  signal_window: 0.00135     # m, box of the local mean
+  signal_level: 0.03         # below: no signal (weak, or unknown below the column's last echo)
+  shadow_level: 0.06         # a shadow stays at most this dark ...
+  shadow_length: 0.005       # m ... for at least this long
+  shadow_rest: 0.5           # and the rest of the column stays under 0.5 × the tissue level (a cyst does not)
+  obstacle_level: 0.7        # a ridge this bright above a shadow is an obstacle
   obstacle_min_thickness: 0.0004
   obstacle_max_thickness: 0.008   # m, the bright echo may ring down this long before its shadow
-  obstacle_max_depth: 0.05
-  shadow_intensity: 12.0
-  shadow_length: 0.005
-  weak_signal: 6.0          # 9×9 mean below this is no signal: weak, or unknown below the last echo
-  weak_signal_window: 9
+  obstacle_max_depth: 0.08
+  obstacle_min_width: 0.0006      # m, narrower ridges are speckle
+  inclusion_contrast: 2.4    # window maximum above 2.4 × the tissue level (thesis: 60 over ≈ 25)
+  inclusion_window: 0.00075  # m
+  inclusion_mean_contrast: 1.8    # and the local mean above 1.8 × tissue level (0: the thesis rule alone)
+  inclusion_mean_window: 0.00225  # m
+  inclusion_min_thickness: 0.0015 # m along the beam: a thinner bright layer is a reflector (floor, wall)
   grazing_angle: 1.0472
   contact_min_mean: 1.0
 planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
@@ -58,3 +64,8 @@ node:
   estimator_timeout: 2.0     # s to wait for the estimate_scan_plane service
   map_dir: ""                # voxel map snapshot after each path ("": results_dir/maps when results_dir is set)
   resume_map: ""             # start from a snapshot (.npz) instead of an empty map
+  time_offset: 0.0           # s: the pose is looked up at image stamp + time_offset (image latency: negative)
+  roi_auto: false            # guide.launch roi:=auto: the region of interest is the box around the first frames
+  roi_auto_frames: 300       # frames that decide it (or fewer when no image came for roi_auto_idle)
+  roi_auto_idle: 1.0         # s without an image that ends the collection (a recording played to its end)
+  roi_auto_margin: 0.01      # m added around the sweep on every side

@@ -1,11 +1,28 @@
 <launch>
-  <!-- Guided freehand 3D ultrasound. sim:=true (default) simulates the phantom, the B-mode
-       images and the operator; sim:=false expects a real tracker on tf (map → camera_link)
-       and a real image stream on image_topic. -->
-  <arg name="sim" default="true" doc="simulate phantom, images and operator"/>
+  <!-- Guided freehand 3D ultrasound. source:=sim (default) simulates the phantom, the B-mode
+       images and the operator; the other sources bring real images and poses in
+       (docs/hardware.md): igtl (OpenIGTLink: PlusServer, 3D Slicer), replay (a PLUS sequence or
+       a rosbag), video (a frame grabber or a video file), tcp (the thesis's Verasonics stream).
+       sim:=false with the default source expects your own tracker on tf (map → camera_link)
+       and your own image stream on image_topic. -->
+  <arg name="source" default="sim" doc="sim | igtl | replay | video | tcp"/>
+  <arg name="sim" default="$(eval source == 'sim')" doc="simulate phantom, images and operator"/>
+  <arg name="roi" default="config" doc="config: the region of interest of guide_config; auto: the box around the first frames' sweep"/>
+  <arg name="time_offset" default="0.0" doc="s, the pose is looked up at image stamp + time_offset"/>
+  <arg name="igtl_host" default="127.0.0.1" doc="OpenIGTLink server (source:=igtl)"/>
+  <arg name="igtl_port" default="18944" doc="OpenIGTLink port (source:=igtl; PlusServer's default)"/>
+  <arg name="igtl_config" default="$(find freehand_us_guide)/config/igtl_bridge.yaml" doc="igtl_bridge parameters"/>
+  <arg name="replay_file" default="" doc="PLUS sequence (.igs.mha) or rosbag to play (source:=replay)"/>
+  <arg name="plus_config" default="" doc="PLUS device-set XML with the ImageToProbe calibration (replay, igtl)"/>
+  <arg name="replay_rate" default="1.0" doc="replay speed factor"/>
+  <arg name="replay_loop" default="false" doc="replay again from the start when it ends"/>
+  <arg name="video_device" default="0" doc="V4L2 device number or path, or a video file (source:=video)"/>
+  <arg name="video_config" default="$(find freehand_us_guide)/config/video_source.yaml" doc="video_source parameters (crop, pixel size)"/>
+  <arg name="tcp_port" default="18950" doc="port tcp_stream listens on (source:=tcp)"/>
+  <arg name="tcp_host" default="127.0.0.1" doc="address tcp_stream listens on (source:=tcp; 0.0.0.0 for a scanner on the network)"/>
   <arg name="rviz" default="true" doc="show the operator display"/>
   <arg name="voxel_size" default="0.002" doc="voxel edge length of the guidance map, m"/>
-  <arg name="record" default="false" doc="record /us/image, tf and /guide/* to a rosbag"/>
+  <arg name="record" default="false" doc="record image_topic, tf and /guide/* to a rosbag"/>
   <arg name="bag_prefix" default="$(env HOME)/.ros/freehand_us_guide" doc="rosbag file prefix when record:=true"/>
   <arg name="results_dir" default="" doc="write summary.json and coverage.png here when the session is done"/>
   <arg name="image_topic" default="/us/image" doc="B-mode image stream (sensor_msgs/Image, mono8)"/>
@@ -19,6 +36,8 @@
   <arg name="estimator" default="true" doc="start the PCL scan-plane estimator for the blurred phase"/>
 
   <rosparam file="$(find freehand_us_guide)/config/probe.yaml" command="load" ns="probe"/>
+  <!-- A replay runs on the recording's clock (/clock from the replay node). -->
+  <param if="$(eval source == 'replay')" name="/use_sim_time" value="true"/>
   <node pkg="freehand_us_guide" type="probe_frames" name="probe_frames"/>
 
   <node pkg="freehand_us_guide" type="calculation_node" name="calculation_node" output="screen">
@@ -27,6 +46,34 @@
     <param name="node/results_dir" value="$(arg results_dir)"/>
     <param name="session/strategy" value="$(arg strategy)"/>
     <param name="session/seed" value="$(arg seed)"/>
+    <param name="node/roi_auto" value="$(eval roi == 'auto')"/>
+    <param name="node/time_offset" value="$(arg time_offset)"/>
+    <remap from="us/image" to="$(arg image_topic)"/>
+  </node>
+
+  <node if="$(eval source == 'replay')" pkg="freehand_us_guide" type="replay" name="replay" output="screen"
+        required="false">
+    <param name="file" value="$(arg replay_file)"/>
+    <param name="plus_config" value="$(arg plus_config)"/>
+    <param name="rate" value="$(arg replay_rate)"/>
+    <param name="loop" value="$(arg replay_loop)"/>
+    <remap from="us/image" to="$(arg image_topic)"/>
+  </node>
+  <node if="$(eval source == 'igtl')" pkg="freehand_us_guide" type="igtl_bridge" name="igtl_bridge" output="screen">
+    <rosparam file="$(arg igtl_config)" command="load"/>
+    <param name="host" value="$(arg igtl_host)"/>
+    <param name="port" value="$(arg igtl_port)"/>
+    <param name="plus_config" value="$(arg plus_config)"/>
+    <remap from="us/image" to="$(arg image_topic)"/>
+  </node>
+  <node if="$(eval source == 'video')" pkg="freehand_us_guide" type="video_source" name="video_source" output="screen">
+    <rosparam file="$(arg video_config)" command="load"/>
+    <param name="device" value="$(arg video_device)"/>
+    <remap from="us/image" to="$(arg image_topic)"/>
+  </node>
+  <node if="$(eval source == 'tcp')" pkg="freehand_us_guide" type="tcp_stream" name="tcp_stream" output="screen">
+    <param name="host" value="$(arg tcp_host)"/>
+    <param name="port" value="$(arg tcp_port)"/>
     <remap from="us/image" to="$(arg image_topic)"/>
   </node>
 
@@ -51,6 +98,9 @@
   </group>
 
   <node if="$(arg record)" pkg="rosbag" type="record" name="record"
-        args="-o $(arg bag_prefix) /us/image /tf /tf_static /guide/status /guide/scan_path /guide/markers /guide/inner_surface"/>
-  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find freehand_us_guide)/rviz/guide.rviz"/>
+        args="-o $(arg bag_prefix) $(arg image_topic) /tf /tf_static /guide/status /guide/scan_path /guide/markers /guide/inner_surface"/>
+  <!-- rviz/guide.rviz shows /us/image; the remap makes its image panel follow image_topic. -->
+  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find freehand_us_guide)/rviz/guide.rviz">
+    <remap from="/us/image" to="$(arg image_topic)"/>
+  </node>
 </launch>

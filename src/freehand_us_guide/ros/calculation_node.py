@@ -6,6 +6,7 @@ callbacks only queue inputs, so the core needs no locks and a slow plan never lo
 from __future__ import annotations
 
 import collections
+import dataclasses
 import os
 import time
 
@@ -22,9 +23,12 @@ from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 from freehand_us_guide.srv import EstimateScanPlane, EstimateScanPlaneRequest
 
 from .. import refine
+from ..geometry import ImageGeometry
 from ..image_analysis import ImageAnalyzer
+from ..io.tracked_frames import sweep_roi
 from ..io.map_io import load_map, save_map
 from ..planner import Planner
+from ..probe import ProbeSetup
 from ..registration import Registrar
 from ..session import GuideSession, Phase
 from ..summary import write_summary
@@ -42,11 +46,15 @@ class CalculationNode:
     def __init__(self):
         self.probe = read_probe_setup()
         self.config = read_config(calculation_config)
-        cfg, geometry, self.frames = self.config, self.probe.image, self.probe.frames
-        self.map = self._initial_map()
-        self.analyzer = ImageAnalyzer(geometry, cfg.analysis)
-        self.registrar = Registrar(geometry, self.map)
-        self.session = GuideSession(self.map, Planner(geometry, cfg.planner), cfg.session, clock=rospy.get_time)
+        self.frames = self.probe.frames
+        self.time_offset = rospy.Duration.from_sec(self.config.node.time_offset)
+        self.next_geometry_read = 0.0
+        self.last_arrival = 0.0
+        self.roi_poses: dict = {}           # roi_auto: stamp → (pose, geometry) of the frames seen so far
+        self.map = self.session = None
+        self.geometry = self.probe.image
+        if not self.config.node.roi_auto:
+            self._build_core(self._initial_map(), self.probe.image, self.config.planner)
         self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
         self.images: collections.deque = collections.deque()
         self.confirm_requests = 0
@@ -55,7 +63,6 @@ class CalculationNode:
         self.last_pose: np.ndarray | None = None
         self.coverage_log: list[tuple[float, float]] = []
         self.results_written = False
-        self.display = markers.GuideDisplay(self.frames, self.probe.image)
         self.before_refine: dict[str, int] | None = None   # blurred and weak voxels when that phase began
         self.refine_targets: np.ndarray | None = None
 
@@ -70,6 +77,15 @@ class CalculationNode:
         self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
         rospy.Service("guide/confirm_path", Trigger, self._on_confirm)
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
+
+    def _build_core(self, voxel_map: VoxelMap, geometry: ImageGeometry, planner_config) -> None:
+        """Everything that depends on the region of interest and the image geometry."""
+        cfg = self.config
+        self.map, self.geometry = voxel_map, geometry
+        self.analyzer = ImageAnalyzer(geometry, cfg.analysis)
+        self.registrar = Registrar(geometry, self.map)
+        self.session = GuideSession(self.map, Planner(geometry, planner_config), cfg.session, clock=rospy.get_time)
+        self.display = markers.GuideDisplay(self.frames, geometry)
 
     def _initial_map(self) -> VoxelMap:
         path = self.config.node.resume_map
@@ -107,14 +123,16 @@ class CalculationNode:
                 self.tf.set_transform(transform, "tracker")
 
     def _on_image(self, message: Image) -> None:
+        self.last_arrival = time.monotonic()
         if len(self.images) >= self.config.node.queue_size:
             self.images.popleft()
             self._drop("queue_full", "registration is behind; dropped the oldest image")
         self.images.append(message)
 
     def _on_confirm(self, _request) -> TriggerResponse:
-        if self.session.current is None:
-            return TriggerResponse(success=False, message=f"no path to confirm (phase {self.session.phase.value})")
+        if self.session is None or self.session.current is None:
+            phase = "waiting for the region of interest" if self.session is None else self.session.phase.value
+            return TriggerResponse(success=False, message=f"no path to confirm ({phase})")
         self.confirm_requests += 1
         return TriggerResponse(success=True, message=f"path {self.session.current.id} confirmed")
 
@@ -124,6 +142,11 @@ class CalculationNode:
 
     # --- main loop -----------------------------------------------------------------------------
     def run(self) -> None:
+        while self.map is None and not rospy.is_shutdown():
+            if not self._collect_roi():
+                time.sleep(0.02)
+        if rospy.is_shutdown():
+            return
         self._suggest(self.session.start())
         next_status = next_markers = next_pose = 0.0
         while not rospy.is_shutdown():
@@ -156,7 +179,8 @@ class CalculationNode:
                                    f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
             if message.header.frame_id != self.frames.image:
                 raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
-            image = image_to_array(message, self.probe.image.rows, self.probe.image.columns)
+            self._follow_geometry(message)
+            image = image_to_array(message, self.geometry.rows, self.geometry.columns)
             pose = self._pose_at(stamp)
             if pose is None:
                 return False        # wait for tf a little longer
@@ -175,15 +199,22 @@ class CalculationNode:
             self._complete("tracking")
         return True
 
-    def _pose_at(self, stamp: rospy.Time) -> np.ndarray | None:
-        """Probe pose in map at the stamp; None while it may still arrive; InvalidInput when not."""
+    def _lookup_pose(self, stamp: rospy.Time) -> np.ndarray | None:
+        """Probe pose in map at stamp + node/time_offset; None while it may still arrive."""
+        when = stamp + self.time_offset
         try:
-            transform = self.tf.lookup_transform(self.frames.map, self.frames.probe, stamp)
+            transform = self.tf.lookup_transform(self.frames.map, self.frames.probe, when)
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
-            if (rospy.Time.now() - stamp).to_sec() < self.config.node.tf_timeout:
+            if (rospy.Time.now() - when).to_sec() < self.config.node.tf_timeout:
                 return None
-            raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {stamp.to_sec():.3f}: {error}")
-        pose = transform_to_matrix(transform.transform)
+            raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {when.to_sec():.3f}: {error}")
+        return transform_to_matrix(transform.transform)
+
+    def _pose_at(self, stamp: rospy.Time) -> np.ndarray | None:
+        """Probe pose in map for an image stamp; None while it may still arrive; InvalidInput when not."""
+        pose = self._lookup_pose(stamp)
+        if pose is None:
+            return None
         lo = self.map.origin
         hi = lo + np.asarray(self.map.shape) * self.map.voxel_size
         distance = np.linalg.norm(np.maximum(0.0, np.maximum(lo - pose[:3, 3], pose[:3, 3] - hi)))
@@ -200,6 +231,74 @@ class CalculationNode:
             return
         if self.session.observe_pose(self.last_pose):
             self._complete("tracking")
+
+    # --- the device's image geometry and the automatic region of interest ----------------------
+    def _source_geometry(self, rows: int, columns: int) -> ImageGeometry | None:
+        """The ``probe/image`` geometry, re-read (at most once a second) when an image does not fit
+        the current one: a source (replay, igtl_bridge, video_source, tcp_stream) sets it there."""
+        if (rows, columns) == (self.geometry.rows, self.geometry.columns):
+            return self.geometry
+        now = time.monotonic()
+        if now < self.next_geometry_read:
+            return None
+        self.next_geometry_read = now + 1.0
+        try:
+            geometry = ProbeSetup.from_mapping(rospy.get_param("probe", {})).image
+        except (ValueError, KeyError, TypeError) as error:
+            rospy.logwarn_throttle(5.0, f"parameters 'probe/image': {error}")
+            return None
+        return geometry if (geometry.rows, geometry.columns) == (rows, columns) else None
+
+    def _follow_geometry(self, message: Image) -> None:
+        """Take the device's image size before the first registered frame; later it must stay."""
+        geometry = self._source_geometry(message.height, message.width)
+        if geometry is None or geometry == self.geometry:
+            return
+        if self.images_registered:
+            raise InvalidInput("bad_size", f"{message.height}×{message.width} after {self.images_registered} "
+                               f"frames of {self.geometry.rows}×{self.geometry.columns}")
+        rospy.loginfo(f"image geometry from the source: {geometry.rows}×{geometry.columns} pixels of "
+                      f"{geometry.spacing_u * 1e3:.4f} × {geometry.spacing_v * 1e3:.4f} mm")
+        self._build_core(self.map, geometry, self.session.planner.config)
+        self._suggest(self.session.start())
+
+    def _collect_roi(self) -> bool:
+        """node/roi_auto: note the pose of each queued image; once roi_auto_frames have one, or no
+        image came for roi_auto_idle s, the region of interest is the box around their planes."""
+        node, worked = self.config.node, False
+        for message in list(self.images):
+            key = message.header.stamp
+            if key in self.roi_poses:
+                continue
+            geometry = self._source_geometry(message.height, message.width)
+            if geometry is None:
+                self.roi_poses[key] = None
+                continue
+            try:
+                pose = self._lookup_pose(key)
+            except InvalidInput:
+                self.roi_poses[key] = None
+                continue
+            if pose is None:
+                break                   # tf may still come; keep the order
+            self.geometry = geometry
+            self.roi_poses[key] = (pose, geometry)
+            worked = True
+        found = [entry for entry in self.roi_poses.values() if entry is not None]
+        idle = self.last_arrival and time.monotonic() - self.last_arrival >= node.roi_auto_idle
+        if not found or (len(found) < node.roi_auto_frames and not idle):
+            return worked
+        geometry = found[-1][1]
+        poses = [pose for pose, g in found if g == geometry]
+        roi = sweep_roi(poses, geometry, self.config.roi.voxel_size, node.roi_auto_margin,
+                        self.config.roi.priority_boxes)
+        planner = dataclasses.replace(self.config.planner, workspace_center=roi.center[:2],
+                                      workspace_size=float(min(1.0, max(roi.size[:2]))))
+        rospy.loginfo(f"roi_auto: region of interest around {len(poses)} frames: centre "
+                      f"{np.round(roi.center, 4).tolist()} m, size {np.round(roi.size, 4).tolist()} m")
+        self._build_core(VoxelMap(roi), geometry, planner)
+        self.roi_poses.clear()
+        return True
 
     # --- guidance ------------------------------------------------------------------------------
     def _suggest(self, path) -> None:

@@ -27,6 +27,11 @@ class CalculationNodeConfig:
     results_dir: str = ""            # where summary.json and the coverage plot go when DONE
     map_dir: str = ""                # voxel map snapshots after each path ("": results_dir/maps, or none)
     resume_map: str = ""             # start from this snapshot (.npz) instead of an empty map
+    time_offset: float = 0.0         # s, the pose is looked up at image stamp + time_offset
+    roi_auto: bool = False           # place the region of interest around the first frames' sweep
+    roi_auto_frames: int = 300       # frames that decide the automatic region of interest
+    roi_auto_idle: float = 1.0       # s without a new image that also decides it (a recording ended)
+    roi_auto_margin: float = 0.01    # m added around the sweep on every side
 
     def validate(self) -> None:
         check_range("node/tf_timeout", self.tf_timeout, 0.0, 10.0)
@@ -36,6 +41,12 @@ class CalculationNodeConfig:
         check_range("node/marker_rate", self.marker_rate, 0.1, 5.0)
         check_range("node/blurred_queries", self.blurred_queries, 1, 100000)
         check_range("node/estimator_timeout", self.estimator_timeout, 0.0, 60.0)
+        check_range("node/time_offset", self.time_offset, -5.0, 5.0)
+        check_range("node/roi_auto_frames", self.roi_auto_frames, 1, 100000)
+        check_range("node/roi_auto_idle", self.roi_auto_idle, 0.05, 600.0)
+        check_range("node/roi_auto_margin", self.roi_auto_margin, 0.0, 0.5)
+        if not isinstance(self.roi_auto, bool):
+            raise ValueError(f"parameter 'node/roi_auto' = {self.roi_auto!r} must be true or false")
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,11 @@ APT_PACKAGES := \
   libpcl-dev libpcl-conversions-dev libeigen3-dev libopencv-dev googletest libgtest-dev \
   python3-numpy python3-scipy python3-numba python3-yaml python3-opencv python3-nibabel \
   python3-matplotlib python3-pil python3-pytest python3-nose python3-flake8 catkin-lint \
-  rviz xvfb xauth x11-utils imagemagick libgl1-mesa-dri
+  rviz xvfb xauth x11-utils imagemagick libgl1-mesa-dri \
+  python3-diagnostic-msgs python3-rosgraph-msgs python3-crcmod python3-venv python3-pip
+# PyPI-only: pyigtl (OpenIGTLink) in ./.venv, which sees the Debian packages above (numpy, crcmod).
+VENV := $(CURDIR)/.venv
+PIP_PACKAGES := pyigtl==0.3.4
 
 .PHONY: deps build test demo lint bench clean
 
@@ -36,6 +40,11 @@ deps:
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get update -q; \
 	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends $$missing < /dev/null; \
 	else echo "deps: all $(words $(APT_PACKAGES)) Debian packages present"; fi
+	@if ! $(VENV)/bin/python -c 'import pyigtl' 2>/dev/null; then \
+	  echo "deps: $(VENV) (--system-site-packages) with $(PIP_PACKAGES)"; \
+	  $(PYTHON) -m venv --system-site-packages $(VENV); \
+	  $(VENV)/bin/python -m pip install -q --no-deps $(PIP_PACKAGES); \
+	else echo "deps: $(VENV) has $(PIP_PACKAGES)"; fi
 
 # A catkin workspace in ./ws with this repository linked into its src/: entry by entry, so that
 # tools walking the package (roslaunch, rosrun, rostest) never loop back into ws/ itself.
@@ -74,7 +83,7 @@ demo: deps build
 	@$(SETUP) && rosrun freehand_us_guide demo $(DEMO_ARGS)
 
 bench: build
-	@$(SETUP) && for b in sim planner normals reconstruct; do rosrun freehand_us_guide bench $$b; done
+	@$(SETUP) && for b in sim planner normals reconstruct analysis; do rosrun freehand_us_guide bench $$b; done
 
 lint:
 	catkin_lint -W2 .

@@ -2,7 +2,7 @@
 import importlib
 import sys
 
-NAMES = ("sim", "planner", "normals", "reconstruct")
+NAMES = ("sim", "planner", "normals", "reconstruct", "analysis")
 
 
 def main(argv: list[str] | None = None) -> int:

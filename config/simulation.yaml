@@ -8,7 +8,7 @@ renderer:                      # freehand_us_guide.simulation.RendererConfig
   scan_lines: 128              # beams per frame (as PLUS's simulator), interpolated to the columns
   voxel_size: 2.5e-4           # m, precomputed region grid
   tgc_attenuation: 0.5         # dB/cm/MHz compensated by time-gain control (the agar's)
-  gain: 63.0                   # dB before log compression: agar speckle ≈ 25 grey
+  gain: 61.5                   # dB before log compression: agar speckle (with the noise) ≈ 25 grey
   dynamic_range: 60.0          # dB shown as grey 0..255
   resolution_cell: 3.0e-4      # m, axial scatterer length summed into one echo sample
   specular_exponent: 16.0      # specular lobe cos^n(incidence angle)
@@ -17,6 +17,17 @@ renderer:                      # freehand_us_guide.simulation.RendererConfig
   speckle_cell: 2.0e-4         # m, scatterer field cell (fixed in the map frame)
   speckle_lateral: 4.0e-4      # m, scatterer correlation length along map x, y
   speckle_axial: 2.0e-4        # m, along map z
+  # Realism, measured on a real recording (docs/simulation.md, "Realism against real frames").
+  noise_floor: 0.0             # dB above grey 0 (nominal gain) of the receiver noise entering after the TGC
+  thermal_noise_depth: 0.075   # m, depth where the TGC-amplified thermal noise reaches noise_floor
+  noise_averaging: 32          # noise looks averaged per sample (persistence, filtering): spread of the floor
+  face_reflection: -40.0       # dB, intensity the probe face reflects back: reverberation ghosts
+  reverberations: 2            # ghosts of each surface echo, at 2×, 3× its depth
+  side_lobe: -35.0             # dB, intensity a beam receives from its neighbours (total)
+  side_lobe_width: 2.0e-3      # m, half-width across the array the side lobes reach
+  gain_jitter: 3.0             # dB, the session's gain offset is uniform in ±gain_jitter
+  tgc_jitter: 0.25             # dB/cm, the session's TGC slope error is uniform in ±tgc_jitter
+  gain_seed: 0                 # with the phantom's speckle_seed, draws the offset and the slope error
 
 operator:                      # freehand_us_guide.simulation.OperatorConfig
   speed: 0.008                 # m/s along a path: image quality holds below ≈ 9 mm/s

@@ -5,12 +5,14 @@ Per frame the renderer gathers the phantom's region index along every scan line 
 built once, accumulates two-way attenuation and interface transmission with cumulative sums,
 adds volume backscatter modulated by a speckle field fixed in the map frame and interface
 echoes scaled by the impedance step and the incidence angle (normals from the analytic
-shapes), applies time-gain compensation and log compression, and scan-converts the lines to
-the image (see docs/simulation.md).
+shapes), reverberation ghosts of the interface echoes, side-lobe leakage across beams and
+receiver noise, applies time-gain compensation (with a per-simulator gain offset) and log
+compression, and scan-converts the lines to the image (see docs/simulation.md).
 """
 from __future__ import annotations
 
 import functools
+import zlib
 from dataclasses import dataclass
 
 import numba
@@ -32,7 +34,7 @@ class RendererConfig:
     scan_lines: int = 128               # beams rendered; interpolated to the image columns
     voxel_size: float = 2.5e-4          # m, cell of the precomputed region grid
     tgc_attenuation: float = 0.5        # dB/cm/MHz compensated by time-gain control
-    gain: float = 63.0                  # dB added before log compression
+    gain: float = 61.5                  # dB added before log compression
     dynamic_range: float = 60.0         # dB mapped onto grey 0..255
     resolution_cell: float = 3.0e-4     # m, axial length of scatterers summed into one echo sample
     specular_exponent: float = 16.0     # specular lobe cos^n of the incidence angle
@@ -41,6 +43,17 @@ class RendererConfig:
     speckle_cell: float = 2.0e-4        # m, cell of the scatterer field in the map frame
     speckle_lateral: float = 4.0e-4     # m, correlation length of the scatterer field along map x, y
     speckle_axial: float = 2.0e-4       # m, correlation length along map z
+    # Realism measured on real frames (docs/simulation.md, "Realism against real frames").
+    noise_floor: float = 0.0            # dB above grey 0 (at nominal gain) of the receiver noise after TGC
+    thermal_noise_depth: float = 0.075  # m, depth where TGC-amplified thermal noise reaches noise_floor
+    noise_averaging: int = 32           # independent noise looks averaged per sample (persistence, filters)
+    face_reflection: float = -40.0      # dB, intensity reflected by the probe face: reverberation ghosts
+    reverberations: int = 2             # ghosts of each interface echo at 2, 3, ... times its range
+    side_lobe: float = -35.0            # dB, intensity each beam picks up from the neighbouring beams
+    side_lobe_width: float = 2.0e-3     # m, half-width across the array over which side lobes reach
+    gain_jitter: float = 3.0            # dB, the session's gain offset is uniform in ±gain_jitter
+    tgc_jitter: float = 0.25            # dB/cm, the session's TGC slope error is uniform in ±tgc_jitter
+    gain_seed: int = 0                  # with the phantom's speckle_seed, draws the offset and slope error
 
     def validate(self) -> None:
         checks = [("frequency", 1e5 <= self.frequency <= 1e8, "[1e5, 1e8] Hz"),
@@ -55,7 +68,17 @@ class RendererConfig:
                   ("image_speed_of_sound", 1000.0 <= self.image_speed_of_sound <= 2000.0, "[1000, 2000] m/s"),
                   ("speckle_cell", 2e-5 <= self.speckle_cell <= 2e-3, "[2e-5, 2e-3] m"),
                   ("speckle_lateral", 0.0 <= self.speckle_lateral <= 5e-3, "[0, 5e-3] m"),
-                  ("speckle_axial", 0.0 <= self.speckle_axial <= 5e-3, "[0, 5e-3] m")]
+                  ("speckle_axial", 0.0 <= self.speckle_axial <= 5e-3, "[0, 5e-3] m"),
+                  ("noise_floor", -60.0 <= self.noise_floor <= 30.0, "[-60, 30] dB"),
+                  ("thermal_noise_depth", 0.0 < self.thermal_noise_depth <= 1.0, "(0, 1] m"),
+                  ("noise_averaging", 1 <= self.noise_averaging <= 1024, "[1, 1024]"),
+                  ("face_reflection", -200.0 <= self.face_reflection <= 0.0, "[-200, 0] dB"),
+                  ("reverberations", 0 <= self.reverberations <= 8, "[0, 8]"),
+                  ("side_lobe", -200.0 <= self.side_lobe <= -3.0, "[-200, -3] dB"),
+                  ("side_lobe_width", 0.0 <= self.side_lobe_width <= 0.02, "[0, 0.02] m"),
+                  ("gain_jitter", 0.0 <= self.gain_jitter <= 20.0, "[0, 20] dB"),
+                  ("tgc_jitter", 0.0 <= self.tgc_jitter <= 2.0, "[0, 2] dB/cm"),
+                  ("gain_seed", 0 <= self.gain_seed < 2 ** 32, "[0, 2^32)")]
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"renderer {name}={getattr(self, name)!r} must be in {allowed}")
@@ -132,6 +155,14 @@ def _speckle_tiles(seed: int, cell: float, lateral: float, axial: float) -> tupl
     return tiles[0], tiles[1]
 
 
+@functools.lru_cache(maxsize=4)
+def _noise_table(seed: int, looks: int) -> np.ndarray:
+    """Receiver noise intensity, mean 1: the average of ``looks`` exponential (Rayleigh
+    envelope) samples, i.e. Gamma(looks)/looks. A frame takes a contiguous stretch."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x4015E]))
+    return (rng.standard_gamma(looks, 1 << 21) / looks).astype(np.float32)
+
+
 @numba.njit(cache=True, nogil=True)
 def _tile_value(tile, size, gx, gy, gz):
     """Trilinear interpolation of a periodic complex tile of ``size``³ at grid coordinates."""
@@ -206,22 +237,62 @@ def _march(elements, directions, advance, volume, origin, inv_voxel, dims, tile_
 
 
 @numba.njit(cache=True, nogil=True)
-def _compress(volume_echo, impulses, pairs, pair_decay, tgc, scale, coupled, grey):
+def _echo_lines(volume_echo, impulses, pairs, pair_decay, face_reflection, reverberations, cutoff,
+                coupled, echo):
     """Spread interface echoes over their ring-down (decay of the material entered last), add
-    the volume echo, apply TGC and log compression; writes grey levels as (samples, lines)."""
+    the volume echo, and the reverberation ghosts of the ring: the echo of a surface whose
+    primary intensity is p (per unit emitted) bounces off the probe face (``face_reflection``)
+    and off the surface again, arriving once more after the surface's own delay with p ×
+    face_reflection × p; writes ``echo`` (lines, samples)."""
     lines, samples = volume_echo.shape
+    for line in range(lines):
+        for sample in range(samples):
+            echo[line, sample] = 0.0
+        if not coupled[line]:
+            continue
+        ring = 0.0
+        decay = 0.0
+        start = 0
+        primary = 0.0
+        for sample in range(samples):
+            impulse = impulses[line, sample]
+            if impulse > 0.0:
+                decay = pair_decay[pairs[line, sample]]
+                if impulse > ring:  # a new, stronger surface: the ghosts follow it
+                    start = sample
+                    primary = impulse
+            ring = impulse + decay * ring
+            echo[line, sample] += volume_echo[line, sample] + ring
+            ghost = ring
+            factor = face_reflection * primary
+            for bounce in range(1, reverberations + 1):
+                ghost *= factor
+                target = sample + bounce * start
+                if ghost < cutoff or target >= samples or start == 0:
+                    break
+                echo[line, target] += ghost
+
+
+@numba.njit(cache=True, nogil=True)
+def _compress(echo, lobe, lobe_lines, noise, noise_start, noise_profile, tgc, scale, coupled, grey):
+    """Side lobes (each beam picks up ``lobe`` × the echoes of the ``lobe_lines`` beams either
+    side), receiver noise (``noise`` looks × the depth profile), TGC and log compression;
+    writes grey levels as (samples, lines)."""
+    lines, samples = echo.shape
     for line in range(lines):
         if not coupled[line]:
             for sample in range(samples):
                 grey[sample, line] = 0.0
             continue
-        ring = 0.0
-        decay = 0.0
+        low, high = max(line - lobe_lines, 0), min(line + lobe_lines, lines - 1)
+        base = noise_start + line * samples
         for sample in range(samples):
-            if impulses[line, sample] > 0.0:
-                decay = pair_decay[pairs[line, sample]]
-            ring = impulses[line, sample] + decay * ring
-            level = (10.0 * np.log10(volume_echo[line, sample] + ring + 1e-30) + tgc[sample]) * scale
+            leak = 0.0
+            for other in range(low, high + 1):
+                leak += echo[other, sample]
+            value = echo[line, sample] + lobe * (leak - echo[line, sample])
+            value += noise[base + sample] * noise_profile[sample]
+            level = (10.0 * np.log10(value + 1e-30) + tgc[sample]) * scale
             grey[sample, line] = min(max(level, 0.0), 255.0)
 
 
@@ -266,6 +337,7 @@ class BModeSimulator:
         self._build_scan_conversion()
         self._speckle = _speckle_tiles(phantom.speckle_seed, config.speckle_cell,
                                        config.speckle_lateral, config.speckle_axial)
+        self._noise = _noise_table(phantom.speckle_seed, config.noise_averaging)
 
     def _build_tables(self) -> None:
         """Per-region and per-region-pair lookup tables so a frame only gathers."""
@@ -295,9 +367,25 @@ class BModeSimulator:
         self._pair_owner = np.maximum(np.arange(n)[:, None], np.arange(n)[None, :]).ravel() - 1
         self._region_count = n
         ranges_cm = self.layout.ranges * 100.0
-        self._tgc = 2.0 * config.tgc_attenuation * frequency_mhz * ranges_cm + config.gain
+        # The session's gain: an offset and a TGC slope error drawn once per simulator.
+        draw = np.random.default_rng(np.random.SeedSequence([phantom.speckle_seed, config.gain_seed, 0x6A1]))
+        self.gain_offset = float(config.gain_jitter * draw.uniform(-1.0, 1.0))     # dB
+        self.tgc_slope_error = float(config.tgc_jitter * draw.uniform(-1.0, 1.0))  # dB/cm
+        compensation = 2.0 * config.tgc_attenuation * frequency_mhz * ranges_cm    # dB, the nominal TGC
+        self._tgc = compensation + self.tgc_slope_error * ranges_cm + config.gain + self.gain_offset
         # An echo 10 dB below grey 0 at the deepest sample, even from a total reflection.
         self._cutoff = 10.0 ** (-(self._tgc.max() + 10.0) / 10.0)
+        # Receiver noise referred to the input (before TGC and gain), mean power per sample:
+        # a part that enters after the TGC amplifier (flat on the display at noise_floor dB
+        # above grey 0) and thermal noise amplified by the TGC, equal to it at thermal_noise_depth.
+        thermal_gain = 2.0 * config.tgc_attenuation * frequency_mhz * config.thermal_noise_depth * 100.0
+        self._noise_profile = 10.0 ** ((config.noise_floor - config.gain) / 10.0) * (
+            10.0 ** (-compensation / 10.0) + 10.0 ** (-thermal_gain / 10.0))
+        self._face_reflection = 10.0 ** (config.face_reflection / 10.0)
+        line_spacing = self.geometry.width / max(config.scan_lines - 1, 1) if self.geometry.kind == "linear" \
+            else (self.geometry.radius * self.geometry.fan_angle / max(config.scan_lines - 1, 1))
+        self._lobe_lines = int(round(config.side_lobe_width / max(line_spacing, 1e-12)))
+        self._lobe = 10.0 ** (config.side_lobe / 10.0) / max(2 * self._lobe_lines, 1) if self._lobe_lines else 0.0
 
     def _build_scan_conversion(self) -> None:
         """Interpolation weights from the (sample, line) grid to every image pixel with data."""
@@ -345,9 +433,14 @@ class BModeSimulator:
                            self._cutoff, volume_echo, pairs, incident, hits, hit_ranges)
             impulses = self._interface_echoes(elements, directions, pairs, incident, hits[:count],
                                               hit_ranges[:count])
+            echo = np.empty(shape)
+            _echo_lines(volume_echo, impulses, pairs, self._pair_decay, self._face_reflection,
+                        config.reverberations, self._cutoff, coupled, echo)
             grey = np.empty((shape[1], shape[0]), dtype=np.float32)
-            _compress(volume_echo, impulses, pairs, self._pair_decay, self._tgc,
-                      255.0 / config.dynamic_range, coupled, grey)
+            # Receiver noise changes from frame to frame but the same pose gives the same frame.
+            start = zlib.crc32(probe_pose.tobytes()) % (self._noise.size - echo.size + 1)
+            _compress(echo, self._lobe, self._lobe_lines, self._noise, start, self._noise_profile,
+                      self._tgc, 255.0 / config.dynamic_range, coupled, grey)
             if self._separable:
                 _scan_convert_linear(grey, self._column_line, self._column_weight, image)
             else:

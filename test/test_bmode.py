@@ -1,5 +1,6 @@
 """B-mode renderer: the appearance the planner relies on, physics effects and geometry."""
 import pathlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,12 +10,16 @@ from freehand_us_guide.config import from_mapping
 from freehand_us_guide.geometry import ImageGeometry, rot_y, upright_probe_pose
 from freehand_us_guide.simulation.bmode import BModeSimulator, RendererConfig, visible_voxels
 from freehand_us_guide.simulation.phantom import Phantom, load_phantom
+from freehand_us_guide.simulation.realism import rod_regions
 from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / "config"
 SKIN = -0.10
 GEOMETRY = ImageGeometry()
 S = GEOMETRY.spacing_u  # square pixels
+# The appearance at nominal gain; the session's gain offset and TGC error are tested on their own.
+NOMINAL = RendererConfig(gain_jitter=0.0, tgc_jitter=0.0)
+GREY_PER_DB = 255.0 / NOMINAL.dynamic_range
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +29,7 @@ def phantom():
 
 @pytest.fixture(scope="module")
 def sim(phantom):
-    return BModeSimulator(phantom, GEOMETRY, RendererConfig())
+    return BModeSimulator(phantom, GEOMETRY, NOMINAL)
 
 
 def column(x_in_probe: float) -> int:
@@ -153,7 +158,7 @@ def test_speckle_is_fixed_in_the_phantom(sim):
     sim.render(upright_probe_pose(0.01, -0.02, SKIN, 1.0))  # another frame in between
     assert np.array_equal(first, sim.render(pose))
     # A second simulator from a freshly loaded phantom sees the same tissue the same way.
-    other = BModeSimulator(load_phantom(CONFIG / "phantom_thesis.yaml"))
+    other = BModeSimulator(load_phantom(CONFIG / "phantom_thesis.yaml"), GEOMETRY, NOMINAL)
     assert np.array_equal(first, other.render(pose))
 
     def correlation(a, b):
@@ -242,3 +247,94 @@ def test_renderer_config_validation():
     with pytest.raises(ValueError, match="unknown"):
         from_mapping(RendererConfig, {"brightness": 3}, "renderer")
     assert from_mapping(RendererConfig, {"frequency": "5.0e6"}, "renderer").frequency == 5.0e6
+
+
+def _rod_frame(sim, phantom, y=0.045):
+    """A frame with the rod 12 mm right of the image centre and its ground-truth regions."""
+    pose = upright_probe_pose(rod_x_at(phantom, y) - 0.012, y, SKIN, 0.0)
+    return sim.render(pose).astype(float), rod_regions(phantom, GEOMETRY, pose)
+
+
+def test_rod_shadow_is_a_dim_noise_floor_not_black(sim, phantom):
+    # Real shadow under a vertebral arch (SpinePhantomFreehand frame 10, docs/simulation.md):
+    # median 2, 20 % zeros, median 0–1 at 25–37 mm rising to 4 at 47 mm.
+    image, regions = _rod_frame(sim, phantom)
+    shadow, tissue = image[regions["shadow"]], image[regions["tissue"]]
+    assert shadow.size > 5000 and tissue.size > 50000
+    assert 1.0 <= np.median(shadow) < np.median(tissue) / 2.0
+    assert 0.05 <= np.mean(shadow == 0) <= 0.5
+    assert np.percentile(shadow, 95) < np.median(tissue)
+    # Receiver noise under the TGC: the floor rises with depth.
+    rows = np.nonzero(regions["shadow"])[0] * GEOMETRY.spacing_v
+    shallow = shadow[(rows > 0.027) & (rows < 0.040)]
+    deep = shadow[rows > 0.060]
+    assert np.median(shallow) <= 2.0 and np.median(deep) >= np.median(shallow) + 2.0
+    # Without noise, ghosts and side lobes the shadow is black.
+    clean = BModeSimulator(phantom, GEOMETRY, replace(NOMINAL, noise_floor=-60.0, thermal_noise_depth=1.0,
+                                                      reverberations=0, side_lobe=-200.0))
+    image, _ = _rod_frame(clean, phantom)
+    assert np.median(image[regions["shadow"]]) == 0.0
+
+
+def test_rod_echo_reverberates_at_twice_its_depth(sim, phantom):
+    image, regions = _rod_frame(sim, phantom)
+    columns = np.flatnonzero(regions["surface"].any(axis=0))
+    entry = np.argmax(regions["surface"][:, columns], axis=0) + int(round(1e-3 / GEOMETRY.spacing_v))
+    middle = columns[len(columns) // 2]
+    top = entry[len(columns) // 2]
+    profile = image[:, middle - 3:middle + 4].mean(axis=1)
+    ghost = profile[2 * top - 6:2 * top + 7].max()
+    floor = np.median(profile[int(top * 1.4):int(top * 1.8)])
+    assert ghost >= floor + 5.0 and ghost < profile[top - 3:top + 4].max() - 100.0
+    quiet = BModeSimulator(phantom, GEOMETRY, replace(NOMINAL, reverberations=0)).render(
+        upright_probe_pose(rod_x_at(phantom, 0.045) - 0.012, 0.045, SKIN, 0.0)).astype(float)
+    assert quiet[2 * top - 6:2 * top + 7, middle - 3:middle + 4].mean(axis=1).max() < floor + 3.0
+
+
+def test_side_lobes_leak_a_bright_echo_onto_neighbouring_beams(sim, phantom):
+    # The container bottom (≥ 200 grey) ends at the edges of the rod's shadow: the shadowed
+    # beams next to an edge pick up the bottom's echo through their side lobes.
+    image, regions = _rod_frame(sim, phantom)
+    plain = BModeSimulator(phantom, GEOMETRY, replace(NOMINAL, side_lobe=-200.0))
+    reference, _ = _rod_frame(plain, phantom)
+    bottom = slice(int(round(row(0.060))) - 1, int(round(row(0.060))) + 3)
+    assert image[bottom].max(axis=0).mean() > 150
+    shadowed = np.flatnonzero(regions["shadow"][bottom].all(axis=0))
+    reach = int(round(NOMINAL.side_lobe_width / S))
+    edges = np.r_[shadowed[:reach // 2], shadowed[-reach // 2:]]
+    inside = shadowed[2 * reach:-2 * reach]
+    assert inside.size > 10
+    gained = image[bottom] - reference[bottom]
+    assert gained[:, edges].mean() > 3.0
+    assert abs(gained[:, inside].mean()) < 0.5
+
+
+def test_gain_offset_shifts_grey_by_its_decibels(phantom):
+    pose = upright_probe_pose(0.024, 0.0, SKIN, np.pi / 2)  # the cube: mid-grey, nothing clipped
+    cube = (slice(int(row(0.031)), int(row(0.058))), slice(column(0.010), column(0.018)))
+    nominal = BModeSimulator(phantom, GEOMETRY, NOMINAL)
+    assert nominal.gain_offset == 0.0 and nominal.tgc_slope_error == 0.0
+    base = nominal.render(pose)[cube].astype(float).mean()
+    offsets = []
+    for seed in range(4):
+        jittered = BModeSimulator(phantom, GEOMETRY, replace(NOMINAL, gain_jitter=3.0, gain_seed=seed))
+        assert abs(jittered.gain_offset) <= 3.0
+        shift = jittered.render(pose)[cube].astype(float).mean() - base
+        assert abs(shift - GREY_PER_DB * jittered.gain_offset) < 0.5
+        offsets.append(jittered.gain_offset)
+    assert np.ptp(offsets) > 1.0  # sessions differ
+    # The default configuration draws the offset and a TGC slope error for this phantom.
+    default = BModeSimulator(phantom, GEOMETRY, RendererConfig())
+    assert 0.0 < abs(default.gain_offset) <= RendererConfig().gain_jitter
+    assert abs(default.tgc_slope_error) <= RendererConfig().tgc_jitter
+
+
+def test_noise_changes_between_poses_but_not_for_the_same_pose(sim, phantom):
+    pose = upright_probe_pose(rod_x_at(phantom, 0.045) - 0.012, 0.045, SKIN, 0.0)
+    moved = pose.copy()
+    moved[:3, 3] += 1e-6 * pose[:3, 1]  # 1 µm: the same tissue, another frame
+    _, regions = _rod_frame(sim, phantom)
+    shadow = regions["shadow"]
+    first, again, other = sim.render(pose), sim.render(pose), sim.render(moved)
+    assert np.array_equal(first, again)
+    assert np.mean(first[shadow] != other[shadow]) > 0.3

@@ -74,7 +74,8 @@ class IgtlBridgeTest(unittest.TestCase):
             stamp = time.time()
             pose = mm @ probe_to_reference[index] @ np.linalg.inv(mm)
             server.send_message(pyigtl.TransformMessage(pose, timestamp=stamp, device_name="ProbeToReference"))
-            server.send_message(pyigtl.ImageMessage(sequence.images[index][None], ijk_to_world_matrix=mm @ image_to_probe,
+            server.send_message(pyigtl.ImageMessage(sequence.images[index][None],
+                                                    ijk_to_world_matrix=mm @ image_to_probe,
                                                     world_coordinate_system="ras", timestamp=stamp,
                                                     device_name="Image"))
             sent += 1

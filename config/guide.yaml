@@ -5,17 +5,17 @@ roi:                         # region of interest, an axis-aligned box in map (t
   voxel_size: 0.002          # overridden by guide.launch voxel_size:=...
   priority_boxes: []         # [[xmin, ymin, zmin, xmax, ymax, zmax], ...] score higher
 analysis:                    # B-mode classification (thesis §4.2, §5.1.5; docs/image_analysis.md)
-  # Levels are fractions between the frame's own noise floor (0) and bright level (1), contrasts
-  # multiples of its tissue level: no absolute grey level, so any scanner's gain works.
+  # Levels are fractions of the way from the frame's own noise floor (0) to its tissue or bright
+  # level (1), contrasts multiples of its tissue level: no absolute grey level, any scanner's gain.
   analysis_spacing: 0.00015  # m, frames are averaged down to about this pixel size first
   signal_window: 0.00135     # m, box of the local mean
-  signal_level: 0.03         # below: no signal (weak, or unknown below the column's last echo)
-  shadow_level: 0.06         # a shadow stays at most this dark ...
-  shadow_length: 0.005       # m ... for at least this long
-  shadow_rest: 0.5           # and the rest of the column stays under 0.5 × the tissue level (a cyst does not)
-  obstacle_level: 0.7        # a ridge this bright above a shadow is an obstacle
+  signal_level: 0.15         # of the way from floor to tissue level; below: no signal (weak, or unknown below the last echo)
+  shadow_level: 0.25         # a shadow stays at most this dark (floor to tissue level) ...
+  shadow_length: 0.004       # m ... for at least this long
+  shadow_rest: 0.5           # and the rest of the column stays under this (a cyst's tissue below does not)
+  obstacle_level: 0.4        # a ridge this bright (floor to bright level) above a shadow is an obstacle
   obstacle_min_thickness: 0.0004
-  obstacle_max_thickness: 0.008   # m, the bright echo may ring down this long before its shadow
+  obstacle_max_thickness: 0.006   # m, the bright echo may ring down this long before its shadow
   obstacle_max_depth: 0.08
   obstacle_min_width: 0.0006      # m, narrower ridges are speckle
   inclusion_contrast: 2.4    # window maximum above 2.4 × the tissue level (thesis: 60 over ≈ 25)

@@ -18,9 +18,12 @@ def test_bright_run_over_dark_is_obstacle_and_below_is_shadow():
     image[100:106, 150:250] = 230          # 0.9 mm bright rod surface
     image[106:, 150:250] = 2               # its shadow
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
-    assert (labels.states[100:106, 160:240] == voxel_state.OBSTACLE).all()
-    assert labels.shadow[106:, 160:240].all()
-    assert (labels.states[106:, 160:240] == voxel_state.UNKNOWN).all()
+    obstacle = labels.states == voxel_state.OBSTACLE
+    # On the reflector, from its crest down to the shadow; nothing in the tissue above it.
+    assert obstacle[100:109, 160:240].any(axis=0).all()
+    assert not obstacle[:100].any() and not obstacle[109:].any()
+    assert labels.shadow[109:, 160:240].all()
+    assert (labels.states[109:, 160:240] == voxel_state.UNKNOWN).all()
     # Beside the rod the same depths are evidence.
     assert (labels.states[200:, :100] != voxel_state.UNKNOWN).all()
     assert not labels.shadow[:, :140].any()
@@ -35,13 +38,16 @@ def test_bright_layer_over_bright_tissue_is_not_an_obstacle():
     assert (labels.states[110:190, 160:240] == voxel_state.INCLUSION).all()
 
 
-def test_inclusion_by_5x5_max_threshold():
-    thesis_rule = ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_mean=0.0))
+THESIS_RULE = AnalysisConfig(inclusion_mean_contrast=0.0, inclusion_min_thickness=0.0)
+
+
+def test_inclusion_by_5x5_max_above_the_tissue_level():
+    thesis_rule = ImageAnalyzer(GEOMETRY, THESIS_RULE)
     image = np.full((GEOMETRY.rows, GEOMETRY.columns), 20, np.uint8)
-    image[200, 200] = 61
+    image[200, 200] = 49                   # above 2.4 × the tissue level 20 (the thesis's 60 over 25)
     inclusion = thesis_rule.analyze(image).states == voxel_state.INCLUSION
     assert inclusion.sum() == 25 and inclusion[198:203, 198:203].all()
-    image[200, 200] = 60                   # not above the threshold
+    image[200, 200] = 48                   # not above the threshold
     assert not (thesis_rule.analyze(image).states == voxel_state.INCLUSION).any()
 
 
@@ -56,7 +62,7 @@ def test_bright_speckle_grains_are_not_inclusion_but_reflective_tissue_is():
     outside = np.ones_like(inclusion)
     outside[240:360, 90:210] = False
     assert inclusion[outside].mean() < 0.002
-    thesis_rule = ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_mean=0.0)).analyze(image).states
+    thesis_rule = ImageAnalyzer(GEOMETRY, THESIS_RULE).analyze(image).states
     assert (thesis_rule == voxel_state.INCLUSION)[outside].mean() > 0.05
 
 
@@ -80,12 +86,13 @@ def test_signal_lost_to_the_bottom_of_the_image_is_unobserved():
     assert not labels.shadow[:290].any()
 
 
-def test_the_shadow_of_an_obstacle_met_obliquely_is_unobserved():
+def test_a_dim_reflector_with_a_shadow_is_an_obstacle_relative_to_the_frame():
     image = speckle()
     image[100:104, 150:250] = 90           # a reflector whose specular echo went elsewhere: dim
     image[104:, 150:250] = 1               # but nothing passes it
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
-    assert not (labels.states == voxel_state.OBSTACLE).any()    # too dim for the column rule
+    # 90 is no bright grey, but 4.5 × this frame's tissue level, with a shadow beneath.
+    assert (labels.states[98:106, 160:240] == voxel_state.OBSTACLE).any(axis=0).all()
     assert (labels.states[110:, 160:240] == voxel_state.UNKNOWN).all()
     assert not labels.weak[:, 160:240].any()
     assert (labels.states[110:, :140] != voxel_state.UNKNOWN).all()
@@ -109,8 +116,8 @@ def test_contact_check():
 
 
 def test_parameters_are_validated_with_names():
-    with pytest.raises(ValueError, match="inclusion_threshold"):
-        ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_threshold=300))
+    with pytest.raises(ValueError, match="inclusion_contrast"):
+        ImageAnalyzer(GEOMETRY, AnalysisConfig(inclusion_contrast=300))
 
 
 def test_an_echo_that_rings_down_before_its_shadow_is_one_obstacle():
@@ -120,8 +127,9 @@ def test_an_echo_that_rings_down_before_its_shadow_is_one_obstacle():
     image[168:, 150:250] = 0
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
     obstacle = labels.states == voxel_state.OBSTACLE
-    assert obstacle[140:160, 150:250].all()               # the echo and most of its ring-down
-    assert labels.shadow[170:, 150:250].all() and not labels.shadow[:140].any()
+    assert obstacle[146:160, 155:245].all()               # from the crest through most of its ring-down
+    assert not obstacle[:140].any()
+    assert labels.shadow[170:, 155:245].all() and not labels.shadow[:140].any()
     assert not obstacle[:, :145].any() and not obstacle[:, 255:].any()
 
 
@@ -131,8 +139,9 @@ def test_a_dark_run_too_far_below_the_echo_is_no_obstacle_but_unobserved():
     image[106:170, 150:250] = 60                          # 9.6 mm of tissue, then dark
     image[170:, 150:250] = 0
     labels = ImageAnalyzer(GEOMETRY).analyze(image)
-    assert not (labels.states == voxel_state.OBSTACLE).any()
-    # Not the echo's shadow, but no signal comes back from below: unobserved all the same.
+    # The 230 echo is no obstacle: its crest lies more than obstacle_max_thickness above the shadow.
+    assert not (labels.states[:130] == voxel_state.OBSTACLE).any()
+    # No signal comes back from below: unobserved all the same.
     assert not labels.shadow[:165].any() and labels.shadow[175:, 160:240].all()
     assert (labels.states[110:165, 160:240] != voxel_state.UNKNOWN).all()
 

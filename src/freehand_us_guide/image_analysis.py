@@ -1,25 +1,34 @@
-"""Per-pixel classification of a B-mode image into voxel states (thesis §4.2, §5.1.5).
+"""Per-pixel classification of a B-mode image into voxel states (thesis §4.2, §5.1.5), made
+independent of one scanner's grey levels (docs/image_analysis.md).
 
-- obstacle: scanning a column from the top, a bright shallow echo (Fig. 4-5, area A) followed,
-  after at most its ring-down, by a dark run (area B). Area A (the echo and its ring-down) is
-  the obstacle; everything below it is its acoustic *shadow*: no evidence of anything, so it
-  must not mark voxels known.
-- signal lost: below a column's last pixel with signal the beam returned nothing; shadow too,
-  whether an obstacle the column rule missed, attenuation or poor coupling took the energy.
-- inclusion: the maximum over a 5×5 window exceeds a threshold (60 in the thesis) and the local
-  mean is above a floor, which isolated bright speckle grains do not raise.
-- background: everything else that carries data.
-- blurred (see docs/image_analysis.md): an inclusion boundary met by the beam at grazing
-  incidence; a view along the boundary's normal would resolve it (thesis §4.4).
-- weak: the local signal is under a noise floor, with signal again deeper in the column (a dark
-  pocket the beam crossed). Observed but unreliable like blurred; re-aiming along a normal
-  cannot help it.
+Every threshold is relative to the frame's own statistics, measured on the local mean inside
+the region that carries data: its noise floor (1st percentile) and bright level (99th
+percentile), and its tissue level (median of the pixels with signal). The frame is first
+averaged down to about ``analysis_spacing`` per pixel, so windows in metres mean the same on
+every scanner and an 820 × 616 frame costs what a 459 × 394 one does.
+
+- pixels outside the region (zero padding, a sector's corners, a clip rectangle) are UNKNOWN;
+- obstacle (Fig. 4-5): a bright ridge with an acoustic shadow beneath it. Scanning a column from
+  the top, the shadow starts at the first pixel from which a run of ``shadow_length`` and the
+  whole rest of the column stay dark (the energy is gone, nothing comes back), provided a ridge
+  brighter than the obstacle level lies at most ``obstacle_max_thickness`` above it. The
+  obstacle is the ridge from its crest down to the shadow (its echo and ring-down), so it lies
+  on the surface, not in the tissue above it; everything below is *shadow* (UNKNOWN);
+- signal lost: below a column's last pixel with signal the beam returned nothing: shadow too.
+  Anechoic fluid (water, a vessel, a cyst) has echoes again below it, so it stays known;
+- inclusion: the maximum over a small window and the mean over a larger one are both well above
+  the tissue level, over at least ``inclusion_min_thickness`` along the beam: a thin planar
+  reflector (a container floor, a tank bottom) is not an inclusion;
+- background: everything else that carries data;
+- blurred: an inclusion boundary met by the beam at grazing incidence (thesis §4.4);
+- weak: known, but the local signal is under the signal level (a dark pocket the beam crossed).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from . import voxel_state
@@ -29,34 +38,42 @@ from .validation import check_range
 
 @dataclass(frozen=True)
 class AnalysisConfig:
-    inclusion_threshold: int = 60       # 5×5 max above this is inclusion (thesis §5.1.5)
-    inclusion_window: int = 5           # pixels
-    inclusion_mean: float = 45.0        # and the local mean above this (0: the thesis rule alone)
-    inclusion_mean_window: int = 15     # pixels (2.25 mm), box filter for that mean
-    obstacle_intensity: int = 150       # area A starts at the first pixel this bright
-    obstacle_min_thickness: float = 4.0e-4  # m, thinner areas A are speckle or specular lines
-    obstacle_max_thickness: float = 0.008   # m, area B must begin this close below A's start
-    obstacle_max_depth: float = 0.05    # m, area A must start this shallow
-    shadow_intensity: float = 12.0      # area B: mean intensity at most this
-    shadow_length: float = 0.005        # m, area B: the dark run is at least this long
-    weak_signal: float = 6.0            # local mean below this (outside shadows) is weak
-    weak_signal_window: int = 9         # pixels, box filter for the local mean
-    grazing_angle: float = 1.0472       # rad (60°): boundaries met more obliquely are blurred
-    contact_min_mean: float = 1.0       # a frame darker than this has no acoustic coupling
+    analysis_spacing: float = 1.5e-4       # m, frames are averaged down to about this pixel size
+    signal_window: float = 1.35e-3         # m, box for the local mean (statistics, signal, shadow)
+    signal_level: float = 0.15             # signal: local mean above floor + this × (tissue − floor)
+    shadow_level: float = 0.25             # shadow: local mean at most floor + this × (tissue − floor)
+    shadow_length: float = 0.004           # m, a shadow's first dark run is at least this long
+    shadow_rest: float = 0.5               # and the rest of the column under floor + this × (tissue − floor)
+    obstacle_level: float = 0.4            # ridge crest at least floor + this × (bright − floor)
+    obstacle_min_thickness: float = 4.0e-4  # m, the shadow starts at least this far below the crest
+    obstacle_max_thickness: float = 0.006   # m, and at most this far (the echo's ring-down)
+    obstacle_max_depth: float = 0.08       # m, crests deeper than this are not looked for
+    obstacle_min_width: float = 6.0e-4     # m, narrower ridges are speckle
+    inclusion_contrast: float = 2.4        # window maximum above this × tissue level (thesis: 60 on 25)
+    inclusion_window: float = 7.5e-4       # m (5 pixels of 0.15 mm, thesis §5.1.5)
+    inclusion_mean_contrast: float = 1.8   # and the local mean above this × tissue level (0: off)
+    inclusion_mean_window: float = 2.25e-3  # m
+    inclusion_min_thickness: float = 1.5e-3  # m along the beam; thinner bright layers are reflectors
+    grazing_angle: float = 1.0472          # rad (60°): boundaries met more obliquely are blurred
+    contact_min_mean: float = 1.0          # grey; a frame darker than this has no acoustic coupling
 
     def validate(self) -> None:
-        check_range("inclusion_threshold", self.inclusion_threshold, 1, 254)
-        check_range("inclusion_window", self.inclusion_window, 1, 31)
-        check_range("inclusion_mean", self.inclusion_mean, 0.0, 255.0)
-        check_range("inclusion_mean_window", self.inclusion_mean_window, 1, 63)
-        check_range("obstacle_intensity", self.obstacle_intensity, 1, 255)
+        check_range("analysis_spacing", self.analysis_spacing, 1e-5, 2e-3)
+        check_range("signal_window", self.signal_window, 1e-4, 0.01)
+        check_range("signal_level", self.signal_level, 0.0, 0.5)
+        check_range("shadow_level", self.shadow_level, self.signal_level, 0.5)
+        check_range("shadow_length", self.shadow_length, 1e-4, 0.1)
+        check_range("shadow_rest", self.shadow_rest, self.shadow_level, 1.0)
+        check_range("obstacle_level", self.obstacle_level, 0.0, 1.0)
         check_range("obstacle_min_thickness", self.obstacle_min_thickness, 0.0, 0.02)
         check_range("obstacle_max_thickness", self.obstacle_max_thickness, self.obstacle_min_thickness, 0.05)
         check_range("obstacle_max_depth", self.obstacle_max_depth, 0.0, 0.5)
-        check_range("shadow_intensity", self.shadow_intensity, 0.0, 255.0)
-        check_range("shadow_length", self.shadow_length, 1e-4, 0.1)
-        check_range("weak_signal", self.weak_signal, 0.0, 255.0)
-        check_range("weak_signal_window", self.weak_signal_window, 1, 63)
+        check_range("obstacle_min_width", self.obstacle_min_width, 0.0, 0.01)
+        check_range("inclusion_contrast", self.inclusion_contrast, 1.0, 20.0)
+        check_range("inclusion_window", self.inclusion_window, 1e-5, 0.01)
+        check_range("inclusion_mean_contrast", self.inclusion_mean_contrast, 0.0, 20.0)
+        check_range("inclusion_mean_window", self.inclusion_mean_window, 1e-5, 0.02)
+        check_range("inclusion_min_thickness", self.inclusion_min_thickness, 0.0, 0.02)
         check_range("grazing_angle", self.grazing_angle, 0.0, np.pi / 2)
         check_range("contact_min_mean", self.contact_min_mean, 0.0, 255.0)
 
@@ -67,99 +84,149 @@ class FrameLabels:
 
     states: np.ndarray   # (rows, columns) uint8
     blurred: np.ndarray  # (rows, columns) bool, grazing inclusion boundary
-    shadow: np.ndarray   # (rows, columns) bool, below a detected obstacle
-    weak: np.ndarray     # (rows, columns) bool, known but under the noise floor
+    shadow: np.ndarray   # (rows, columns) bool, below an obstacle or the beam's last echo
+    weak: np.ndarray     # (rows, columns) bool, known but under the signal level
+
+
+@dataclass(frozen=True)
+class FrameLevels:
+    """A frame's own grey-level statistics on the local mean inside its region."""
+
+    floor: float    # 1st percentile: the noise floor
+    bright: float   # 99th percentile: the brightest echoes
+    tissue: float   # median of the pixels with signal (all, when p1 is over half the median)
+
+    def of_tissue(self, level: float) -> float:
+        return self.floor + level * (self.tissue - self.floor)
+
+    def of_bright(self, level: float) -> float:
+        return self.floor + level * (self.bright - self.floor)
+
+
+def _odd(pixels: float) -> int:
+    return max(1, int(round(pixels)) | 1)
 
 
 class ImageAnalyzer:
-    def __init__(self, geometry: ImageGeometry, config: AnalysisConfig = AnalysisConfig()):
+    def __init__(self, geometry: ImageGeometry, config: AnalysisConfig = AnalysisConfig(),
+                 region: np.ndarray | None = None):
         config.validate()
         self.geometry = geometry
         self.config = config
-        self._valid = geometry.fan_mask()
-        self._rows = np.arange(geometry.rows)[:, None]
-        # Beam direction per pixel in image coordinates (u, v): straight down for a linear
-        # probe, radial from the virtual apex for a curvilinear one.
-        x = geometry.column_offsets()[None, :] / geometry.spacing_u
-        depth = (geometry.row_depths()[:, None] + geometry.radius) / geometry.spacing_v
+        valid = geometry.fan_mask()
+        if region is not None:
+            region = np.asarray(region, dtype=bool)
+            if region.shape != valid.shape:
+                raise ValueError(f"region shape {region.shape} differs from the image's {valid.shape}")
+            valid &= region
+        self._valid_full = valid
+        # Integer block averaging: factor along rows and columns, analysed size.
+        self._fv = max(1, int(round(config.analysis_spacing / geometry.spacing_v)))
+        self._fu = max(1, int(round(config.analysis_spacing / geometry.spacing_u)))
+        self._rows, self._columns = geometry.rows // self._fv, geometry.columns // self._fu
+        if self._rows < 8 or self._columns < 8:
+            raise ValueError(f"image {geometry.rows}×{geometry.columns} is too small to analyse at "
+                             f"analysis_spacing {config.analysis_spacing} m")
+        self._valid = self._shrink(valid.astype(np.uint8) * 255) == 255
+        su, sv = geometry.spacing_u * self._fu, geometry.spacing_v * self._fv
+        self._su, self._sv = su, sv
+        self._signal_window = (_odd(config.signal_window / su), _odd(config.signal_window / sv))
+        self._inclusion_window = np.ones((_odd(config.inclusion_window / sv), _odd(config.inclusion_window / su)),
+                                         np.uint8)
+        self._mean_window = (_odd(config.inclusion_mean_window / su), _odd(config.inclusion_mean_window / sv))
+        self._obstacle_halo = np.ones((self._mean_window[1], self._mean_window[0]), np.uint8)
+        self._thickness = np.ones((max(1, int(round(config.inclusion_min_thickness / sv))), 1), np.uint8)
+        self._ridge_width = np.ones((1, max(1, int(round(config.obstacle_min_width / su)))), np.uint8)
+        self._crest_window = (3, _odd(4.5e-4 / sv))   # 3 beams × 0.45 mm: a crest, not a grain
+        self._run = max(1, int(round(config.shadow_length / sv)))
+        self._first = max(1, int(np.ceil(config.obstacle_min_thickness / sv - 1e-9)))
+        self._last = max(self._first, int(config.obstacle_max_thickness / sv))
+        self._max_crest = int(config.obstacle_max_depth / sv)
+        top = np.where(self._valid.any(axis=0), np.argmax(self._valid, axis=0), self._rows)
+        bottom = np.where(self._valid.any(axis=0), self._rows - 1 - np.argmax(self._valid[::-1], axis=0), -1)
+        self._top, self._bottom = top.astype(np.int64), bottom.astype(np.int64)
+        self._row_index = np.arange(self._rows)[:, None]
+        # Beam direction per analysed pixel (u, v): straight down for a linear probe, radial from
+        # the virtual apex for a curvilinear one.
+        x = (np.arange(self._columns) - (self._columns - 1) / 2.0)[None, :] * su
+        depth = np.arange(self._rows)[:, None] * sv + geometry.radius
         if geometry.kind == "linear":
             x = np.zeros_like(x)
-        norm = np.hypot(x, depth) + 1e-12
-        self._beam_u = np.broadcast_to(x / norm, (geometry.rows, geometry.columns))
-        self._beam_v = np.broadcast_to(depth / norm, (geometry.rows, geometry.columns))
+        norm = np.hypot(x / su, depth / sv) + 1e-12
+        self._beam_u = np.broadcast_to(x / su / norm, (self._rows, self._columns))
+        self._beam_v = np.broadcast_to(depth / sv / norm, (self._rows, self._columns))
+
+    def _shrink(self, image: np.ndarray) -> np.ndarray:
+        cropped = image[:self._rows * self._fv, :self._columns * self._fu]
+        if self._fv == 1 and self._fu == 1:
+            return np.ascontiguousarray(cropped)
+        return cv2.resize(cropped, (self._columns, self._rows), interpolation=cv2.INTER_AREA)
+
+    def _grow(self, mask: np.ndarray) -> np.ndarray:
+        """Analysed pixels back to the frame's pixels; the few rows or columns cut off by the
+        block averaging repeat their neighbour."""
+        if self._fv > 1 or self._fu > 1:
+            mask = np.repeat(np.repeat(mask, self._fv, axis=0), self._fu, axis=1)
+        pad_v, pad_u = self.geometry.rows - mask.shape[0], self.geometry.columns - mask.shape[1]
+        if pad_v or pad_u:
+            mask = np.pad(mask, ((0, pad_v), (0, pad_u)), mode="edge")
+        return mask
 
     def has_contact(self, image: np.ndarray) -> bool:
-        return float(image.mean()) >= self.config.contact_min_mean
+        if not self._valid_full.any():
+            return False
+        return float(image[self._valid_full].mean()) >= self.config.contact_min_mean
+
+    def levels(self, local_mean: np.ndarray) -> FrameLevels:
+        """Noise floor, bright level and tissue level of a frame's local mean (uint8)."""
+        histogram = np.bincount(local_mean[self._valid], minlength=256).astype(np.float64)
+        total = histogram.sum()
+        if total == 0:
+            return FrameLevels(0.0, 255.0, 255.0)
+        cumulative = np.cumsum(histogram) / total
+        floor = float(np.searchsorted(cumulative, 0.01))
+        bright = max(float(np.searchsorted(cumulative, 0.99)), floor + 1.0)
+        median = float(np.searchsorted(cumulative, 0.5))
+        if floor >= 0.5 * median:
+            return FrameLevels(floor, bright, max(median, 1.0))   # no dark population: all is tissue
+        # Shadows and padding-dark pixels in view: the tissue level is the median of the rest.
+        signal = int(floor + 0.03 * (bright - floor))
+        tail = np.cumsum(histogram[signal:])
+        tissue = float(signal + np.searchsorted(tail, 0.5 * tail[-1]))
+        return FrameLevels(floor, bright, max(tissue, 1.0))
 
     def analyze(self, image: np.ndarray) -> FrameLabels:
         cfg = self.config
-        shadow, obstacle = self._obstacles(image)
-        window = np.ones((cfg.inclusion_window, cfg.inclusion_window), np.uint8)
-        inclusion = cv2.dilate(image, window) > cfg.inclusion_threshold
-        if cfg.inclusion_mean > 0.0:
-            # A speckle grain passes the 5×5 max alone; tissue that reflects throughout also
+        small = self._shrink(image)
+        local_mean = cv2.blur(small, self._signal_window)
+        levels = self.levels(local_mean)
+        crest = cv2.blur(small, self._crest_window)
+        obstacle = np.zeros(small.shape, dtype=np.bool_)
+        shadow = np.zeros(small.shape, dtype=np.bool_)
+        _column_rule(crest, local_mean, self._top, self._bottom, levels.of_bright(cfg.obstacle_level),
+                     levels.of_tissue(cfg.shadow_level), levels.of_tissue(cfg.shadow_rest),
+                     levels.of_tissue(cfg.signal_level), self._run, self._first,
+                     self._last, self._max_crest, obstacle, shadow)
+        if self._ridge_width.shape[1] > 1:
+            # Speckle grains are narrow; a reflector's crest extends across neighbouring beams.
+            obstacle = cv2.morphologyEx(obstacle.view(np.uint8), cv2.MORPH_OPEN, self._ridge_width).view(np.bool_)
+        inclusion = cv2.dilate(small, self._inclusion_window) > cfg.inclusion_contrast * levels.tissue
+        if cfg.inclusion_mean_contrast > 0.0:
+            # A speckle grain passes the window maximum alone; tissue that reflects throughout also
             # raises the local mean (the thesis added row and column criteria for the same reason).
-            size = (cfg.inclusion_mean_window, cfg.inclusion_mean_window)
-            inclusion &= cv2.blur(image, size) > cfg.inclusion_mean
-        local_mean = cv2.blur(image.astype(np.float32), (cfg.weak_signal_window, cfg.weak_signal_window))
-        shadow |= self._signal_lost(local_mean) & ~obstacle
+            inclusion &= cv2.blur(small, self._mean_window) > cfg.inclusion_mean_contrast * levels.tissue
+        if self._thickness.shape[0] > 1:
+            inclusion = cv2.morphologyEx(inclusion.view(np.uint8), cv2.MORPH_OPEN, self._thickness).view(np.bool_)
+        # An obstacle's echo is bright too: its halo in the windows above is not an inclusion.
+        inclusion &= cv2.dilate(obstacle.view(np.uint8), self._obstacle_halo) == 0
         states = np.where(inclusion, voxel_state.INCLUSION, voxel_state.BACKGROUND).astype(np.uint8)
         states[obstacle] = voxel_state.OBSTACLE
         states[shadow | ~self._valid] = voxel_state.UNKNOWN
-
         known = states != voxel_state.UNKNOWN
-        weak = (local_mean < cfg.weak_signal) & ~inclusion & known
+        weak = (local_mean < levels.of_tissue(cfg.signal_level)) & ~inclusion & known
         blurred = self._grazing_boundary(inclusion) & known
-        return FrameLabels(states=states, blurred=blurred, shadow=shadow, weak=weak)
-
-    def _obstacles(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Fig. 4-5 column rule; returns (shadow, obstacle) masks.
-
-        Area A starts at a column's first pixel of at least ``obstacle_intensity`` (no deeper
-        than ``obstacle_max_depth``); area B is the first run of ``shadow_length`` whose mean is
-        at most ``shadow_intensity`` and that starts, on a pixel darker than
-        ``obstacle_intensity``, between ``obstacle_min_thickness`` and ``obstacle_max_thickness``
-        below A's start. A real reflector rings down over a few millimetres before its shadow,
-        so B need not follow A's brightest pixels directly.
-        """
-        cfg, geo = self.config, self.geometry
-        rows = geo.rows
-        length = min(rows, max(1, int(round(cfg.shadow_length / geo.spacing_v))))
-        max_start_row = min(rows - 1, int(cfg.obstacle_max_depth / geo.spacing_v))
-        bright = image[:max_start_row + 1] >= cfg.obstacle_intensity
-        shadow = np.zeros(image.shape, dtype=bool)
-        obstacle = np.zeros(image.shape, dtype=bool)
-        columns = np.flatnonzero(bright.any(axis=0))
-        if columns.size == 0:
-            return shadow, obstacle
-        column_image = image[:, columns]
-        start = np.argmax(bright[:, columns], axis=0)
-        cumulative = np.zeros((rows + 1, columns.size), dtype=np.int32)
-        np.cumsum(column_image, axis=0, dtype=np.int32, out=cumulative[1:])
-        # dark[r]: the run of `length` rows from r has a mean of at most shadow_intensity.
-        dark = cumulative[length:] - cumulative[:-length] <= cfg.shadow_intensity * length
-        dark &= column_image[:dark.shape[0]] < cfg.obstacle_intensity   # B starts below A's bright pixels
-        first = max(1, int(np.ceil(cfg.obstacle_min_thickness / geo.spacing_v - 1e-9)))
-        last = int(cfg.obstacle_max_thickness / geo.spacing_v)
-        offset = self._rows[:dark.shape[0]] - start[None, :]
-        dark &= (offset >= first) & (offset <= last)
-        found = dark.any(axis=0)
-        top = np.where(found, start, rows)
-        bottom = np.where(found, np.argmax(dark, axis=0), rows)
-        obstacle[:, columns] = (self._rows >= top) & (self._rows < bottom)
-        shadow[:, columns] = self._rows >= bottom
-        return shadow, obstacle
-
-    def _signal_lost(self, local_mean: np.ndarray) -> np.ndarray:
-        """Pixels below their column's last pixel with signal (local mean ≥ ``weak_signal``).
-
-        A beam that never returns an echo again has lost its energy, to an obstacle whose echo
-        the column rule missed (met obliquely, its specular echo goes elsewhere), to attenuation
-        or to poor coupling; what lies below its last echo was not seen.
-        """
-        signal = (local_mean >= self.config.weak_signal) & self._valid
-        last = np.where(signal.any(axis=0), self.geometry.rows - 1 - np.argmax(signal[::-1], axis=0), -1)
-        return self._rows > last[None, :]
+        return FrameLabels(states=self._grow(states), blurred=self._grow(blurred),
+                           shadow=self._grow(shadow), weak=self._grow(weak))
 
     def _grazing_boundary(self, inclusion: np.ndarray) -> np.ndarray:
         """Inclusion boundary pixels whose in-plane normal is more than grazing_angle off the beam.
@@ -180,3 +247,57 @@ class ImageAnalyzer:
         cos_incidence = np.abs(grad_u * self._beam_u[v, u] + grad_v * self._beam_v[v, u]) / (magnitude + 1e-12)
         result[v, u] = (magnitude > 0.2) & (cos_incidence < np.cos(self.config.grazing_angle))
         return result
+
+
+@numba.njit(cache=True, nogil=True)
+def _column_rule(crest, local_mean, top, bottom, ridge_level, shadow_level, rest_level, signal_level, run, first, last,
+                 max_crest, obstacle, shadow):
+    """Fig. 4-5 per column, and the signal-lost rule; writes the obstacle and shadow masks.
+
+    The shadow starts at the first row r from which the next ``run`` rows have a mean local mean
+    below ``shadow_level`` and all rows down to the region's bottom one below
+    ``rest_level`` (nothing comes back: not a cyst with tissue below), with a crest of at
+    least ``ridge_level`` between ``last`` and ``first`` rows above r. The obstacle runs from that
+    crest (its deepest row within 15 % of its maximum) down to r. Without such a shadow,
+    everything below the column's last row with a local
+    mean above ``signal_level`` is shadow.
+    """
+    rows, columns = crest.shape
+    suffix = np.zeros(rows + 1)
+    for c in range(columns):
+        t, b = top[c], bottom[c]
+        if b < t:
+            continue
+        suffix[b + 1] = 0.0
+        for r in range(b, t - 1, -1):
+            suffix[r] = suffix[r + 1] + local_mean[r, c]
+        found = -1
+        for r in range(t + first, b - run + 2):
+            if suffix[r] - suffix[r + run] >= shadow_level * run or suffix[r] >= rest_level * (b + 1 - r):
+                continue
+            if crest[r, c] >= ridge_level:
+                continue
+            # The crest: the brightest row of the echo above the shadow (the surface); of rows
+            # within 15 % of it, the deepest, so a saturated layer above the ridge is not taken.
+            peak = -1.0
+            for k in range(max(t, r - last), r - first + 1):
+                peak = max(peak, crest[k, c])
+            if peak < ridge_level:
+                continue
+            start = r - first
+            while crest[start, c] < 0.85 * peak:
+                start -= 1
+            if start - t > max_crest:
+                continue
+            for k in range(start, r):
+                obstacle[k, c] = True
+            found = r
+            break
+        if found < 0:
+            found = b + 1
+            for r in range(b, t - 1, -1):
+                if local_mean[r, c] >= signal_level:
+                    break
+                found = r
+        for r in range(found, b + 1):
+            shadow[r, c] = True

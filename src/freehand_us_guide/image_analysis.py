@@ -166,7 +166,8 @@ class ImageAnalyzer:
         """Analysed pixels back to the frame's pixels; the few rows or columns cut off by the
         block averaging repeat their neighbour."""
         if self._fv > 1 or self._fu > 1:
-            mask = np.repeat(np.repeat(mask, self._fv, axis=0), self._fu, axis=1)
+            size = (mask.shape[1] * self._fu, mask.shape[0] * self._fv)
+            mask = cv2.resize(mask.view(np.uint8), size, interpolation=cv2.INTER_NEAREST).view(mask.dtype)
         pad_v, pad_u = self.geometry.rows - mask.shape[0], self.geometry.columns - mask.shape[1]
         if pad_v or pad_u:
             mask = np.pad(mask, ((0, pad_v), (0, pad_u)), mode="edge")

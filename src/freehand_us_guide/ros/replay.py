@@ -97,7 +97,7 @@ class Replay:
         stamps = frames.stamps - frames.stamps[0]
         period = float(np.median(np.diff(stamps))) if len(stamps) > 1 else 0.1
         self._wait_for_subscribers()
-        first = float(frames.stamps[0])
+        first = max(float(frames.stamps[0]), 1.0)      # a zero stamp means "no time" in ROS
         clock = ClockPublisher(first - 0.5, self.rate) if self.clock else None
         start_wall = time.monotonic() + 0.5 / self.rate
         lap, offset = 0, 0.0

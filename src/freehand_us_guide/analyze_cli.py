@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import glob
-import inspect
 import json
 import os
 import pathlib
@@ -24,11 +23,16 @@ import sys
 import tempfile
 import time
 
+import cv2
 import numpy as np
 
 from . import voxel_state
 from .config import from_mapping, load_yaml
 from .geometry import ImageGeometry
+from .image_analysis import AnalysisConfig, ImageAnalyzer
+from .image_region import detect_region, rectangle_mask
+from .io.metaimage import MetaImage, read_metaimage, write_metaimage
+from .io.plus import _reorient, read_plus_config, read_plus_sequence
 
 MM = 1e-3
 EXIT_BAD_INPUT = 2
@@ -169,7 +173,6 @@ def _existing(path: str, what: str) -> str:
 
 
 def _plus_spacing_and_clip(path: str) -> tuple:
-    from .io.plus import read_plus_config
 
     try:
         config = read_plus_config(path)
@@ -193,8 +196,6 @@ def _plus_spacing_and_clip(path: str) -> tuple:
 
 
 def _read_plus(args) -> Source:
-    from .io.metaimage import read_metaimage
-    from .io.plus import read_plus_sequence
 
     path = _existing(args.plus_seq, "sequence")
     try:
@@ -239,8 +240,6 @@ def _read_bag(args) -> Source:
 
 
 def _read_images(args) -> Source:
-    import cv2
-
     names = sorted(glob.glob(args.images))
     if not names:
         raise BadInput(f"empty sequence: no file matches {args.images}")
@@ -264,7 +263,6 @@ def _read_images(args) -> Source:
 
 
 def _analysis_config(path: str | None):
-    from .image_analysis import AnalysisConfig
 
     path = path or str(default_config_path())
     if not os.path.isfile(path):
@@ -277,36 +275,20 @@ def _analysis_config(path: str | None):
 
 # --- region and geometry ------------------------------------------------------------------------
 
-def _detect_region(frames: np.ndarray, kind: str) -> tuple[np.ndarray, str]:
-    try:
-        from .image_region import detect_region
-    except ImportError:
-        return np.ones(frames.shape[1:], dtype=bool), "auto (image_region.detect_region unavailable: all pixels)"
-    if "kind" in inspect.signature(detect_region).parameters:
-        return np.asarray(detect_region(frames, kind=kind), dtype=bool), "auto"
-    return np.asarray(detect_region(frames), dtype=bool), "auto"
-
-
 def _region(option, source: Source, clip: tuple | None, kind: str) -> tuple[np.ndarray | None, str]:
     """The analysed region (None: every pixel) and how it was chosen."""
     rows, columns = source.frames.shape[1:]
     if option == "none":
         mask, how = None, "none"
     elif option == "auto":
-        mask, how = _detect_region(source.frames, kind)
-        if mask.shape != (rows, columns):
-            raise BadInput(f"detect_region returned {mask.shape}, frames are {rows}×{columns}")
+        mask, how = detect_region(source.frames, kind), "auto"
     else:
         x, y, w, h = option
         if x + w > columns or y + h > rows:
             raise BadInput(f"--region {x},{y},{w},{h} exceeds the {columns}×{rows} frame")
-        mask = np.zeros((rows, columns), dtype=bool)
-        mask[y:y + h, x:x + w] = True
-        how = "X,Y,W,H"
+        mask, how = rectangle_mask((rows, columns), (x, y), (w, h)), "X,Y,W,H"
     if clip is not None and option != "none":
-        x, y, w, h = clip
-        clip = np.zeros((rows, columns), dtype=bool)
-        clip[max(y, 0):y + h, max(x, 0):x + w] = True
+        clip = rectangle_mask((rows, columns), clip[:2], clip[2:])
         mask = clip if mask is None else mask & clip
         how += " ∩ PLUS clip rectangle"
     return mask, how
@@ -323,8 +305,6 @@ def _bounding_box(mask: np.ndarray | None, shape: tuple) -> list:
 
 def _sector_mask(frames: np.ndarray) -> np.ndarray:
     """Pixels with signal in any frame, without isolated text and specks (for the fan estimate)."""
-    import cv2
-
     mask = (frames.max(axis=0) > 0).astype(np.uint8)
     return cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8)).astype(bool)
 
@@ -378,15 +358,9 @@ def _geometry(args, source: Source, spacing: tuple, mask: np.ndarray | None) -> 
                          kind="curvilinear", radius=float(radius), fan_angle=float(angle))
 
 
-def _analyzer(geometry: ImageGeometry, config, mask: np.ndarray | None):
-    """ImageAnalyzer(geometry, config, region=mask); with an analyzer that takes no region yet,
-    the region is applied to its labels afterwards (``mask`` is then returned for that)."""
-    from .image_analysis import ImageAnalyzer
-
+def _analyzer(geometry: ImageGeometry, config, mask: np.ndarray | None) -> ImageAnalyzer:
     try:
-        if "region" in inspect.signature(ImageAnalyzer).parameters:
-            return ImageAnalyzer(geometry, config, region=mask), None
-        return ImageAnalyzer(geometry, config), mask
+        return ImageAnalyzer(geometry, config, region=mask)
     except ValueError as error:
         raise BadInput(f"cannot analyse these frames: {error}") from None
 
@@ -416,8 +390,6 @@ def _colour_labels(labels) -> np.ndarray:
 
 
 def _legend(width: int) -> np.ndarray:
-    import cv2
-
     entries = [("unknown", STATE_COLOURS[0]), ("background", STATE_COLOURS[1]),
                ("inclusion", STATE_COLOURS[2]), ("obstacle", STATE_COLOURS[3]),
                ("shadow", SHADOW_COLOUR), ("blurred", BLURRED_COLOUR), ("weak", WEAK_COLOUR),
@@ -437,8 +409,6 @@ def _legend(width: int) -> np.ndarray:
 
 
 def _overlay(frame: np.ndarray, labels, mask: np.ndarray | None, title: str) -> np.ndarray:
-    import cv2
-
     left = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
     if mask is not None and not mask.all():
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -451,13 +421,9 @@ def _overlay(frame: np.ndarray, labels, mask: np.ndarray | None, title: str) -> 
 
 
 def _write_labels(path: pathlib.Path, labels: np.ndarray, source: Source) -> None:
-    from .io.metaimage import MetaImage, write_metaimage
-
     data = labels
     fields: dict = {}
     if source.kind == "plus":
-        from .io.plus import _reorient
-
         # The flips to MF are their own inverse: the same call restores the file's pixel order.
         data = _reorient(labels, source.orientation)
         fields = dict(source.fields)   # PLUS per-frame transforms, timestamps, orientation
@@ -529,12 +495,10 @@ def main(argv: list[str] | None = None) -> int:
         source, spacing, clip, region_option, config, config_path, out = _prepare(args)
         mask, region_how = _region(region_option, source, clip, args.kind)
         geometry = _geometry(args, source, spacing, mask)
-        analyzer, post_mask = _analyzer(geometry, config, mask)
+        analyzer = _analyzer(geometry, config, mask)
     except BadInput as error:
         print(f"analyze: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    import cv2
-
     frames = source.frames
     count = len(frames)
     analysed = list(range(0, count, args.every))
@@ -547,10 +511,6 @@ def main(argv: list[str] | None = None) -> int:
         started = time.perf_counter()
         labels = analyzer.analyze(image)
         elapsed += time.perf_counter() - started
-        if post_mask is not None:
-            labels.states[~post_mask] = voxel_state.UNKNOWN
-            for name in FLAG_NAMES:
-                getattr(labels, name)[~post_mask] = False
         states[index] = labels.states
         flags = {name: getattr(labels, name) for name in FLAG_NAMES}
         per_frame.append({"frame": index, "all": _fractions(labels.states, flags, None),

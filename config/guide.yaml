@@ -22,8 +22,9 @@ analysis:                    # B-mode classification (thesis §4.2, §5.1.5; doc
   inclusion_window: 0.00075  # m
   inclusion_mean_contrast: 1.8    # and the local mean above 1.8 × tissue level (0: the thesis rule alone)
   inclusion_mean_window: 0.00225  # m
-  inclusion_min_thickness: 0.0015 # m along the beam: a thinner bright layer is a reflector (floor, wall)
+  inclusion_min_thickness: 0.004  # m along the beam: a thinner bright layer is an interface (floor, wall)
   grazing_angle: 1.0472
+  near_field: 0.006          # m under the skin: tissue in view there, no shadow yet (tissue level)
   contact_min_mean: 1.0
 planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   workspace_center: [0.0, 0.0]

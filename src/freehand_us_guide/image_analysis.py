@@ -53,8 +53,9 @@ class AnalysisConfig:
     inclusion_window: float = 7.5e-4       # m (5 pixels of 0.15 mm, thesis §5.1.5)
     inclusion_mean_contrast: float = 1.8   # and the local mean above this × tissue level (0: off)
     inclusion_mean_window: float = 2.25e-3  # m
-    inclusion_min_thickness: float = 1.5e-3  # m along the beam; thinner bright layers are reflectors
+    inclusion_min_thickness: float = 4.0e-3  # m along the beam; thinner bright layers are interfaces
     grazing_angle: float = 1.0472          # rad (60°): boundaries met more obliquely are blurred
+    near_field: float = 0.006              # m under the skin where tissue is in view, not in a shadow
     contact_min_mean: float = 1.0          # grey; a frame darker than this has no acoustic coupling
 
     def validate(self) -> None:
@@ -75,6 +76,7 @@ class AnalysisConfig:
         check_range("inclusion_mean_window", self.inclusion_mean_window, 1e-5, 0.02)
         check_range("inclusion_min_thickness", self.inclusion_min_thickness, 0.0, 0.02)
         check_range("grazing_angle", self.grazing_angle, 0.0, np.pi / 2)
+        check_range("near_field", self.near_field, 0.0, 0.05)
         check_range("contact_min_mean", self.contact_min_mean, 0.0, 255.0)
 
 
@@ -146,6 +148,8 @@ class ImageAnalyzer:
         bottom = np.where(self._valid.any(axis=0), self._rows - 1 - np.argmax(self._valid[::-1], axis=0), -1)
         self._top, self._bottom = top.astype(np.int64), bottom.astype(np.int64)
         self._row_index = np.arange(self._rows)[:, None]
+        below_skin = (self._row_index - self._top[None, :]) * sv
+        self._near_field = self._valid & (below_skin >= config.signal_window) & (below_skin <= config.near_field)
         # Beam direction per analysed pixel (u, v): straight down for a linear probe, radial from
         # the virtual apex for a curvilinear one.
         x = (np.arange(self._columns) - (self._columns - 1) / 2.0)[None, :] * su
@@ -188,12 +192,16 @@ class ImageAnalyzer:
         floor = float(np.searchsorted(cumulative, 0.01))
         bright = max(float(np.searchsorted(cumulative, 0.99)), floor + 1.0)
         median = float(np.searchsorted(cumulative, 0.5))
-        if floor >= 0.5 * median:
-            return FrameLevels(floor, bright, max(median, 1.0))   # no dark population: all is tissue
-        # Shadows and padding-dark pixels in view: the tissue level is the median of the rest.
-        signal = int(floor + 0.03 * (bright - floor))
-        tail = np.cumsum(histogram[signal:])
-        tissue = float(signal + np.searchsorted(tail, 0.5 * tail[-1]))
+        if floor < 0.5 * median:
+            # Shadows and padding-dark pixels in view: the tissue level is the median of the rest.
+            signal = int(floor + 0.03 * (bright - floor))
+            tail = np.cumsum(histogram[signal:])
+            tissue = float(signal + np.searchsorted(tail, 0.5 * tail[-1]))
+        else:
+            # One population: tissue, or a shadow's noise filling most of the frame (a probe along
+            # a rib). Right under the skin no obstacle has cast a shadow yet.
+            near = local_mean[self._near_field]
+            tissue = max(median, float(np.median(near))) if near.size else median
         return FrameLevels(floor, bright, max(tissue, 1.0))
 
     def analyze(self, image: np.ndarray) -> FrameLabels:
@@ -216,10 +224,11 @@ class ImageAnalyzer:
             # A speckle grain passes the window maximum alone; tissue that reflects throughout also
             # raises the local mean (the thesis added row and column criteria for the same reason).
             inclusion &= cv2.blur(small, self._mean_window) > cfg.inclusion_mean_contrast * levels.tissue
+        # An obstacle's echo is bright too: its halo in the windows around it is not an inclusion,
+        # and what is left of the echo above its crest is too thin to be one.
+        inclusion &= cv2.dilate(obstacle.view(np.uint8), self._obstacle_halo) == 0
         if self._thickness.shape[0] > 1:
             inclusion = cv2.morphologyEx(inclusion.view(np.uint8), cv2.MORPH_OPEN, self._thickness).view(np.bool_)
-        # An obstacle's echo is bright too: its halo in the windows above is not an inclusion.
-        inclusion &= cv2.dilate(obstacle.view(np.uint8), self._obstacle_halo) == 0
         states = np.where(inclusion, voxel_state.INCLUSION, voxel_state.BACKGROUND).astype(np.uint8)
         states[obstacle] = voxel_state.OBSTACLE
         states[shadow | ~self._valid] = voxel_state.UNKNOWN

@@ -44,13 +44,17 @@ class TcpStreamTest(unittest.TestCase):
         self.port = rospy.get_param("~port")
         self.stall = rospy.get_param("~stall_timeout")
         self.received, self.status, self.diagnostics = [], None, {}
-        rospy.Subscriber("/us/image", Image, self.received.append, queue_size=200, buff_size=2 ** 24)
+        self.image_sub = rospy.Subscriber("/us/image", Image, self.received.append, queue_size=200,
+                                          buff_size=2 ** 24)
         rospy.Subscriber("/guide/status", GuideStatus, lambda s: setattr(self, "status", s), queue_size=10)
         rospy.Subscriber("/diagnostics", DiagnosticArray, self._on_diagnostics, queue_size=20)
         self.broadcaster = tf2_ros.TransformBroadcaster()
         self.stop = False
         threading.Thread(target=self._track, daemon=True).start()
         rospy.wait_for_service("/guide/confirm_path", timeout=30.0)
+        deadline = time.monotonic() + 30.0          # tcp_stream's publisher must be connected to us
+        while self.image_sub.get_num_connections() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
 
     def tearDown(self):
         self.stop = True

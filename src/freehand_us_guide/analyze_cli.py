@@ -32,7 +32,7 @@ from .geometry import ImageGeometry
 from .image_analysis import AnalysisConfig, ImageAnalyzer
 from .image_region import detect_region, rectangle_mask
 from .io.metaimage import MetaImage, read_metaimage, write_metaimage
-from .io.plus import _reorient, read_plus_config, read_plus_sequence
+from .io.plus import reorient_to_mf, read_plus_config, read_plus_sequence
 
 MM = 1e-3
 EXIT_BAD_INPUT = 2
@@ -104,6 +104,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="curvilinear: apex distance above row 0 (default: estimated from the sector)")
     parser.add_argument("--fan-angle", type=float, metavar="DEG",
                         help="curvilinear: full opening angle (default: estimated from the sector)")
+    parser.add_argument("--orientation", choices=("MF", "MN", "UF", "UN"),
+                        help="PLUS sequence: the frames' orientation, overriding the file's "
+                             "UltrasoundImageOrientation (M/U: marked side at column 0 or not; F/N: row 0 "
+                             "nearest the transducer or farthest)")
     parser.add_argument("--every", type=int, default=1, metavar="N", help="analyse every Nth frame")
     parser.add_argument("--overlays", type=int, default=10, metavar="K", help="at most K overlay PNGs")
     parser.add_argument("--config", default=None, metavar="Y",
@@ -214,8 +218,13 @@ def _read_plus(args) -> Source:
     except ValueError as error:
         raise BadInput(str(error)) from None
     dims = tuple(int(d) for d in meta.fields["DimSize"].split())
-    return Source(frames=sequence.images, kind="plus", description=path,
-                  orientation=meta.fields.get("UltrasoundImageOrientation", "MF"), dims=dims,
+    orientation = meta.fields.get("UltrasoundImageOrientation", "MF")
+    frames = sequence.images
+    if args.orientation:
+        # The file's tag can be wrong (a frame grabber's screen): undo its flips, apply the given ones.
+        frames = reorient_to_mf(reorient_to_mf(frames, orientation), args.orientation)
+        orientation = args.orientation
+    return Source(frames=frames, kind="plus", description=path, orientation=orientation, dims=dims,
                   fields=meta.fields, meta_spacing=meta.spacing, meta_offset=meta.offset,
                   meta_direction=meta.direction)
 
@@ -425,7 +434,7 @@ def _write_labels(path: pathlib.Path, labels: np.ndarray, source: Source) -> Non
     fields: dict = {}
     if source.kind == "plus":
         # The flips to MF are their own inverse: the same call restores the file's pixel order.
-        data = _reorient(labels, source.orientation)
+        data = reorient_to_mf(labels, source.orientation)
         fields = dict(source.fields)   # PLUS per-frame transforms, timestamps, orientation
     else:
         fields = {"UltrasoundImageOrientation": "MF"}

@@ -59,8 +59,9 @@ def _to_metres(matrix_mm: np.ndarray, pixel_input: bool) -> np.ndarray:
     return scale @ matrix_mm if pixel_input else scale @ matrix_mm @ np.linalg.inv(scale)
 
 
-def _reorient(images: np.ndarray, orientation: str) -> np.ndarray:
-    """Flip frames from the file's UltrasoundImageOrientation to MF."""
+def reorient_to_mf(images: np.ndarray, orientation: str) -> np.ndarray:
+    """Flip frames from the file's UltrasoundImageOrientation to MF; the flips are their own inverse,
+    so the same call turns MF frames back into that orientation."""
     code = (orientation or "MF").upper()
     if len(code) < 2 or code[0] not in "MU" or code[1] not in "FN":
         raise ValueError(f"UltrasoundImageOrientation {orientation!r} is not one of MF, UF, MN, UN "
@@ -107,7 +108,7 @@ def read_plus_sequence(path) -> TrackedSequence:
     timestamps = np.array([float(times.get(i, "nan")) for i in range(count)])
     image_statuses = per_frame.get("ImageStatus", {})
     image_valid = np.array([image_statuses.get(i, "OK").strip().upper() == "OK" for i in range(count)])
-    images = _reorient(data, meta.fields.get("UltrasoundImageOrientation", "MF"))
+    images = reorient_to_mf(data, meta.fields.get("UltrasoundImageOrientation", "MF"))
     return TrackedSequence(images=images, transforms=transforms, transform_valid=transform_valid,
                            timestamps=timestamps, image_valid=image_valid)
 

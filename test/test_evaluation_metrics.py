@@ -233,3 +233,15 @@ def test_report_compares_after_the_same_number_of_actions(tmp_path):
     assert text.startswith("# Method") and text.rstrip().endswith("## Shortfalls") and "old" not in text
     assert "| thesis | 2 | raster | 2/3 |" in text and "timeout" in text
     assert (tmp_path / "evaluation" / "coverage_thesis_2mm.png").stat().st_size > 0
+
+
+def test_map_quality_table_marks_each_goal_per_phantom():
+    records = [run_record("guided", seed, [0.5]) for seed in (1, 2, 3)] + [run_record("raster", 1, [0.5])]
+    for record, (inclusion, obstacle) in zip(records, ((0.90, 0.70), (0.86, 0.85), (0.80, 0.90))):
+        record["metrics"].update(inclusion_precision=inclusion, inclusion_recall=0.9,
+                                 obstacle_precision=obstacle, obstacle_recall=None)
+    table = report.map_quality_table(records)
+    rows = [line for line in table.splitlines() if line.startswith("| thesis")]
+    assert rows == ["| thesis | 2 | 3/3 | 0.86 (0.80–0.90) ✓ | 0.90 (0.90–0.90) ✓ | 0.85 (0.70–0.90) ✓ | — |"]
+    records[1]["metrics"]["obstacle_precision"] = 0.5
+    assert "0.70 (0.50–0.90) (goal 0.8)" in report.map_quality_table(records)

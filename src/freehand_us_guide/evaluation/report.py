@@ -65,6 +65,31 @@ def results_table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+# What the map shows, guided: (metric key, column title, goal); issue 15 sets them at 2 mm.
+MAP_QUALITY = (("inclusion_precision", "inclusion precision", 0.85), ("inclusion_recall", "inclusion recall", 0.85),
+               ("obstacle_precision", "obstacle precision", 0.8), ("obstacle_recall", "obstacle recall", None))
+
+
+def map_quality_table(records: list[dict]) -> str:
+    """Guided sessions per phantom × voxel size: the map's labels against the phantom's truth,
+    median (min–max) over seeds, with whether the median meets its goal."""
+    header = ["phantom", "voxel mm", "runs ok"] + [title for _, title, _ in MAP_QUALITY]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for (phantom, size, strategy), group in _groups(records).items():
+        ok = [r["metrics"] for r in group if r["status"] == "ok"]
+        if strategy != "guided" or not ok:
+            continue
+        cells = [phantom, f"{size * 1000:g}", f"{len(ok)}/{len(group)}"]
+        for key, _, goal in MAP_QUALITY:
+            values = [m.get(key) for m in ok if m.get(key) is not None]
+            cell = _spread(values, 1.0, "{:.2f}")
+            if goal is not None and values:
+                cell += " ✓" if np.median(values) >= goal else f" (goal {goal:g})"
+            cells.append(cell)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def coverage_goal(records: list[dict]) -> str:
     """Guided on the thesis phantom at 1 and 2 mm against the 99 % of reachable voxels."""
     lines = ["| voxel mm | seed | coverage of reachable % | short of 99 % by (points) "
@@ -179,6 +204,8 @@ def report_text(records: list[dict], plots: list[pathlib.Path], relative_to: pat
         "### Goal: guided ≥ 99 % of the reachable voxels at 1 and 2 mm (thesis phantom)", coverage_goal(records),
         "### Goal: more under-obstacle coverage than raster after the same number of actions",
         under_obstacle_goal(records),
+        "### Goal: what the map shows (guided; inclusion precision and recall ≥ 0.85, obstacle "
+        "precision ≥ 0.8 at 2 mm)", map_quality_table(records),
         "### Failed runs", failures(records),
         "### Coverage against the number of actions", images])
 

@@ -66,6 +66,12 @@ def _surface_rows(polylines) -> dict[int, float]:
     return rows
 
 
+def _found(states: np.ndarray, surface: dict[int, float], tolerance_px: float) -> float:
+    """Share of the surface's columns with an obstacle pixel within ``tolerance_px`` of it."""
+    return float(np.mean([np.any(states[max(0, int(y - tolerance_px)):int(y + tolerance_px) + 1, x]
+                                 == voxel_state.OBSTACLE) for x, y in surface.items()]))
+
+
 def _below(states: np.ndarray, surface: dict[int, float], margin_px: float, bottom: int) -> np.ndarray:
     """States of the pixels more than ``margin_px`` below the surface, down to ``bottom``."""
     return np.concatenate([states[int(np.ceil(y + margin_px)):bottom, x] for x, y in surface.items()])
@@ -85,12 +91,10 @@ def test_bone_surfaces_are_obstacle_with_unknown_shadow_and_known_tissue_above(f
     spacing_v = _spacing()[1]
     surface = _surface_rows(SPINE["frames"][frame])
     bottom = int(np.flatnonzero(region.any(axis=1))[-1]) + 1
-    tolerance = 1.5e-3 / spacing_v
-    found = [np.any(states[max(0, int(y - tolerance)):int(y + tolerance) + 1, x] == voxel_state.OBSTACLE)
-             for x, y in surface.items()]
+    found = _found(states, surface, 1.5e-3 / spacing_v)
     # Where the labeller could not place the surface (rings), its position is not a reference.
     if frame not in SPINE["doubtful"]:
-        assert np.mean(found) >= 0.8, f"frame {frame}: obstacle within ±1.5 mm in {np.mean(found):.0%} of columns"
+        assert found >= 0.8, f"frame {frame}: obstacle within ±1.5 mm in {found:.0%} of columns"
 
     under = _below(states, surface, 3e-3 / spacing_v, bottom)
     known_under = np.mean(under != voxel_state.UNKNOWN)
@@ -124,9 +128,8 @@ def test_tank_water_is_known_and_below_the_bottom_is_not(frame):
     # Anechoic water under good signal is seen (the bottom's echo comes back through it).
     assert np.mean(water != voxel_state.UNKNOWN) >= 0.95, \
         f"frame {frame}: {np.mean(water != voxel_state.UNKNOWN):.1%} of the water above the bottom is known"
-    found = [np.any(states[max(0, int(y - 1.5e-3 / spacing_v)):int(y + 1.5e-3 / spacing_v) + 1, x]
-                    == voxel_state.OBSTACLE) for x, y in bottom_line.items()]
-    assert np.mean(found) >= 0.8, f"frame {frame}: the bottom is obstacle in {np.mean(found):.0%} of its columns"
+    found = _found(states, bottom_line, 1.5e-3 / spacing_v)
+    assert found >= 0.8, f"frame {frame}: the bottom is obstacle in {found:.0%} of its columns"
     assert not np.any(states == voxel_state.INCLUSION), "a planar reflector is not an inclusion"
 
 

@@ -3,8 +3,13 @@
 Convention (the one PLUS uses): reference-frame coordinates are written as the file's LPS
 patient coordinates, in millimetres. MetaImage and model files (PLY) are LPS by definition in
 ITK / Slicer, so their coordinates are the reference coordinates × 1000; NIfTI is RAS, so its
-affine is the same map with x and y negated. A MetaImage, a NIfTI and a PLY of one
+affine is the same map with x and y negated. NRRD (Slicer's own format) is written with
+``space: left-posterior-superior``, so its ``space directions`` and ``space origin`` are the
+reference coordinates × 1000 as well. A MetaImage, a NIfTI, a NRRD and a PLY of one
 reconstruction therefore overlay in Slicer. PCD files are for PCL / ROS and stay in metres.
+
+The guidance map (a :class:`VoxelMap`) goes to Slicer as a labelmap: a NRRD of the labels in
+:data:`LABELMAP_LABELS` plus a colour table in Slicer's text format (:func:`export_guidance_labelmap`).
 """
 from __future__ import annotations
 
@@ -14,16 +19,31 @@ import numpy as np
 
 from .. import voxel_state
 from ..reconstruction import Volume, VolumeGrid
+from ..voxel_map import VoxelMap
 from .metaimage import MetaImage, read_metaimage, write_metaimage
+from .nrrd import Nrrd, read_nrrd, write_nrrd
 
 MM_PER_M = 1000.0
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
-VOLUME_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd")
+VOLUME_SUFFIXES = (".nii", ".nii.gz", ".mha", ".mhd", ".nrrd")
 POINT_CLOUD_SUFFIXES = (".pcd", ".ply")
 
 # Point colours by voxel state, as in the thesis's figures (inclusion red, obstacle yellow).
 LABEL_COLOURS = {int(voxel_state.UNKNOWN): (128, 128, 128), int(voxel_state.BACKGROUND): (0, 0, 0),
                  int(voxel_state.INCLUSION): (255, 0, 0), int(voxel_state.OBSTACLE): (255, 255, 0)}
+
+# Guidance labelmap values: the voxel states, then the unreliable views of known voxels
+# (VoxelMap.blurred and .weak; blurred wins where both are set, as in registration).
+LABEL_BLURRED = 4
+LABEL_WEAK = 5
+LABELMAP_LABELS = (  # value, name, R, G, B, A (0-255), Slicer's colour table columns
+    (int(voxel_state.UNKNOWN), "unknown", 0, 0, 0, 0),
+    (int(voxel_state.BACKGROUND), "background", 128, 128, 128, 255),
+    (int(voxel_state.INCLUSION), "inclusion", 255, 0, 0, 255),
+    (int(voxel_state.OBSTACLE), "obstacle", 255, 255, 0, 255),
+    (LABEL_BLURRED, "blurred", 153, 77, 255, 255),
+    (LABEL_WEAK, "weak", 0, 170, 255, 255),
+)
 
 
 def _suffix(path: pathlib.Path, allowed: tuple) -> str:
@@ -41,7 +61,8 @@ def lps_affine_mm(grid: VolumeGrid) -> np.ndarray:
 
 
 def save_volume(path, volume: Volume, compress: bool = True) -> None:
-    """Write ``volume`` as NIfTI (.nii, .nii.gz; via nibabel) or MetaImage (.mha, .mhd)."""
+    """Write ``volume`` as NIfTI (.nii, .nii.gz; via nibabel), MetaImage (.mha, .mhd) or NRRD
+    (.nrrd, LPS, gzip unless ``compress`` is False), with the data type the volume has."""
     path = pathlib.Path(path)
     suffix = _suffix(path, VOLUME_SUFFIXES)
     grid = volume.grid
@@ -56,6 +77,11 @@ def save_volume(path, volume: Volume, compress: bool = True) -> None:
         image.set_qform(affine, code="scanner")
         image.set_sform(affine, code="scanner")
         nibabel.save(image, str(path))
+        return
+    if suffix == ".nrrd":
+        affine = lps_affine_mm(grid)
+        write_nrrd(path, Nrrd(data=np.asarray(volume.data), directions=affine[:3, :3],
+                              origin=tuple(affine[:3, 3]), space="LPS"), compress=compress)
         return
     meta = MetaImage(data=np.ascontiguousarray(np.asarray(volume.data).transpose(2, 1, 0)),
                      spacing=tuple(s * MM_PER_M for s in grid.spacing),
@@ -78,6 +104,13 @@ def load_volume(path) -> Volume:
         affine = np.linalg.inv(LPS_TO_RAS) @ image.affine
         affine[:3] *= to_mm
         data = np.asarray(image.dataobj)
+    elif suffix == ".nrrd":
+        image = read_nrrd(path)
+        affine = np.eye(4)
+        affine[:3, :3], affine[:3, 3] = image.directions, image.origin
+        if image.space == "RAS":
+            affine = np.linalg.inv(LPS_TO_RAS) @ affine
+        data = image.data
     else:
         meta = read_metaimage(path)
         if meta.data.ndim != 3:
@@ -92,6 +125,60 @@ def load_volume(path) -> Volume:
     grid = VolumeGrid(origin=tuple(affine[:3, 3] / MM_PER_M), spacing=tuple(spacing),
                       shape=tuple(data.shape), direction=tuple(map(tuple, direction)))
     return Volume(data=np.ascontiguousarray(data), grid=grid)
+
+
+def guidance_labels(voxel_map: VoxelMap) -> np.ndarray:
+    """uint8 label per voxel of ``voxel_map`` ([ix, iy, iz]), values from :data:`LABELMAP_LABELS`:
+    the state, or blurred / weak for a known voxel whose view was unreliable."""
+    labels = np.asarray(voxel_map.state, dtype=np.uint8).copy()
+    known = labels != voxel_state.UNKNOWN
+    labels[known & np.asarray(voxel_map.weak, dtype=bool)] = LABEL_WEAK
+    labels[known & np.asarray(voxel_map.blurred, dtype=bool)] = LABEL_BLURRED
+    return labels
+
+
+def guidance_grid(voxel_map: VoxelMap) -> VolumeGrid:
+    """The voxel map's grid as a VolumeGrid: origin at the centre of voxel [0, 0, 0] (the map's
+    own origin is that voxel's corner), axes along the map frame."""
+    size = voxel_map.voxel_size
+    return VolumeGrid(origin=tuple(float(o) for o in np.asarray(voxel_map.origin) + 0.5 * size),
+                      spacing=(size,) * 3, shape=tuple(voxel_map.shape))
+
+
+def write_colour_table(path, labels=LABELMAP_LABELS) -> None:
+    """Slicer's colour table text format (.ctbl / .txt): ``index name R G B A`` lines."""
+    path = pathlib.Path(path)
+    lines = [f"# Color table file {path.name}", f"# {len(labels)} values"]
+    lines += [f"{value} {name.replace(' ', '_')} {r} {g} {b} {a}" for value, name, r, g, b, a in labels]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def read_colour_table(path) -> dict[int, tuple]:
+    """{value: (name, R, G, B, A)} from a colour table written by :func:`write_colour_table`."""
+    table = {}
+    for line in pathlib.Path(path).read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            value, name, *rgba = line.split()
+            if len(rgba) != 4:
+                raise ValueError(f"{path}: colour table line {line!r} needs index name R G B A")
+            table[int(value)] = (name, *map(int, rgba))
+    return table
+
+
+def export_guidance_labelmap(voxel_map: VoxelMap, path_prefix) -> tuple[pathlib.Path, pathlib.Path]:
+    """Write the guidance map as a Slicer labelmap: ``<prefix>-label.nrrd`` (uint8, LPS mm, the
+    map frame's coordinates × 1000, gzip) and its colour table ``<prefix>-label_ColorTable.ctbl``
+    (Slicer's own names; "-label" makes Slicer tick "LabelMap" when loading). Returns both paths.
+
+    Load both in Slicer (drag and drop), then pick the colour table as the labelmap's lookup table
+    in Volumes → Display (or in Data, right-click → "Convert labelmap to segmentation").
+    """
+    prefix = pathlib.Path(path_prefix)
+    nrrd_path = prefix.with_name(prefix.name + "-label.nrrd")
+    table_path = prefix.with_name(prefix.name + "-label_ColorTable.ctbl")
+    save_volume(nrrd_path, Volume(data=guidance_labels(voxel_map), grid=guidance_grid(voxel_map)))
+    write_colour_table(table_path)
+    return nrrd_path, table_path
 
 
 def save_point_cloud(path, points: np.ndarray, labels: np.ndarray | None = None) -> None:

@@ -70,3 +70,4 @@ node:
   roi_auto_frames: 300       # frames that decide it (or fewer when no image came for roi_auto_idle)
   roi_auto_idle: 1.0         # s without an image that ends the collection (a recording played to its end)
   roi_auto_margin: 0.01      # m added around the sweep on every side
+  map_period: 2.0            # s between guide/voxel_map clouds (igtl_bridge's labelmap), only while subscribed; 0: never

@@ -21,7 +21,8 @@ from std_srvs.srv import Trigger
 from freehand_us_guide.io.map_io import load_map
 from freehand_us_guide.io.plus import frame_transforms, read_plus_config, read_plus_sequence
 from freehand_us_guide.io.tracked_frames import sweep_roi
-from freehand_us_guide.msg import GuideStatus
+from freehand_us_guide.msg import GuideStatus, ScanPath
+from freehand_us_guide.ros.conversions import pose_to_matrix
 from freehand_us_guide.ros.venv import import_from_venv
 
 import spine_common
@@ -39,6 +40,8 @@ class IgtlBridgeTest(unittest.TestCase):
         for ns in NAMESPACES:
             rospy.Subscriber(f"/{ns}/guide/status", GuideStatus, self._on_status, callback_args=ns, queue_size=10)
         rospy.Subscriber("/diagnostics", DiagnosticArray, self._on_diagnostics, queue_size=10)
+        self.paths = {}
+        rospy.Subscriber("/igtl/guide/scan_path", ScanPath, lambda m: self.paths.__setitem__(m.id, m), queue_size=10)
 
     def _on_status(self, status, ns):
         self.status[ns] = status
@@ -107,6 +110,21 @@ class IgtlBridgeTest(unittest.TestCase):
                 time.sleep(0.2)
             time.sleep(0.5)
             maps[ns] = load_map(path)
+        known = int((maps["igtl"].state > 0).sum())
+        labelmap, deadline = None, time.monotonic() + 20.0
+        while time.monotonic() < deadline:      # the first labelmaps were sent while frames came in
+            message = server.wait_for_message("GuideMap", timeout=1.0)
+            if message is not None:
+                labelmap = message
+                if int((np.asarray(message.image) > 0).sum()) == known:
+                    break
+        target = None
+        while True:                               # the latest suggested pose the bridge sent back
+            message = server.wait_for_message("TargetToReference", timeout=2.0)
+            if message is None:
+                break
+            target = message
+        action = server.wait_for_message("GuideNextAction", timeout=2.0)
         server.stop()
 
         # The region of interest is the sweep's box, as the core computes it.
@@ -125,6 +143,29 @@ class IgtlBridgeTest(unittest.TestCase):
               f"replay vs igtl {100 * replay_vs_igtl:.4f} %, replay vs offline {100 * replay_vs_offline:.4f} %; "
               f"known voxels beyond one voxel of PLUS's reference region: {outside}")
         print(f"bridge diagnostics: {self.diagnostics}")
+        # The labelmap sent back over OpenIGTLink holds the map's known voxels, at their places (mm).
+        self.assertIsNotNone(labelmap, "no GuideMap IMAGE from igtl_bridge")
+        voxel_map = maps["igtl"]
+        flat = np.flatnonzero(voxel_map.state.reshape(-1))
+        expected_labels = voxel_map.state.reshape(-1)[flat].astype(int)
+        expected_labels[voxel_map.weak.reshape(-1)[flat]] = 5
+        expected_labels[voxel_map.blurred.reshape(-1)[flat]] = 4
+        centres_mm = np.c_[voxel_map.centers_of(flat) * 1e3, np.ones(len(flat))]
+        ijk = np.rint((np.linalg.inv(labelmap.ijk_to_world_matrix) @ centres_mm.T)[:3].T).astype(int)
+        image = np.asarray(labelmap.image)
+        print(f"GuideMap labelmap {image.shape} (k, j, i), {int((image > 0).sum())} labelled voxels, map known "
+              f"{len(flat)}")
+        self.assertEqual(int((image > 0).sum()), len(flat))
+        # The suggested probe pose went back as a TRANSFORM in mm (map = Reference here).
+        self.assertIsNotNone(target, "no TargetToReference TRANSFORM")
+        latest = self.paths[max(self.paths)]
+        expected_target = pose_to_matrix(latest.poses[0])
+        expected_target[:3, 3] *= 1e3
+        print(f"TargetToReference = path {latest.id} first pose, translation "
+              f"{np.round(np.asarray(target.matrix)[:3, 3], 2).tolist()} mm; GuideNextAction "
+              f"{getattr(action, 'string', None)!r}")
+        np.testing.assert_allclose(np.asarray(target.matrix), expected_target, atol=1e-3)
+        np.testing.assert_array_equal(image[ijk[:, 2], ijk[:, 1], ijk[:, 0]], expected_labels)
         self.assertGreater(known_offline, 1000, "the offline map is nearly empty: the comparison would prove nothing")
         self.assertLessEqual(igtl_vs_offline, 0.001)
         self.assertLessEqual(replay_vs_igtl, 0.001)

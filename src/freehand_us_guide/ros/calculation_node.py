@@ -34,8 +34,8 @@ from ..session import GuideSession, Phase
 from ..summary import write_summary
 from ..voxel_map import VoxelMap
 from . import markers
-from .conversions import (InvalidInput, image_to_array, pose_to_matrix, points_to_cloud, scan_path_to_msg,
-                          transform_to_matrix)
+from .conversions import (InvalidInput, image_to_array, labelled_cloud, pose_to_matrix, points_to_cloud,
+                          scan_path_to_msg, transform_to_matrix)
 from .params import calculation_config, read_config, read_probe_setup
 
 DROP_REASONS = ("bad_encoding", "bad_size", "empty_image", "bad_frame", "out_of_order", "no_tf",
@@ -75,6 +75,7 @@ class CalculationNode:
         self.path_pub = rospy.Publisher("guide/scan_path", ScanPathMsg, queue_size=1, latch=True)
         self.marker_pub = rospy.Publisher("guide/markers", MarkerArray, queue_size=2)
         self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
+        self.voxel_map_pub = rospy.Publisher("guide/voxel_map", PointCloud2, queue_size=1)
         rospy.Service("guide/confirm_path", Trigger, self._on_confirm)
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
 
@@ -148,7 +149,7 @@ class CalculationNode:
         if rospy.is_shutdown():
             return
         self._suggest(self.session.start())
-        next_status = next_markers = next_pose = 0.0
+        next_status = next_markers = next_pose = next_map = 0.0
         while not rospy.is_shutdown():
             worked = self._process_image()
             now = time.monotonic()
@@ -164,6 +165,9 @@ class CalculationNode:
             if now >= next_markers:
                 self._publish_markers()
                 next_markers = now + 1.0 / self.config.node.marker_rate
+            if self.config.node.map_period and now >= next_map:
+                self._publish_voxel_map()
+                next_map = now + self.config.node.map_period
             if not worked:
                 time.sleep(0.005)
 
@@ -390,6 +394,18 @@ class CalculationNode:
         else:
             status.next_action = "done" if self.session.phase == Phase.DONE else "planning"
         self.status_pub.publish(status)
+
+    def _publish_voxel_map(self) -> None:
+        """Known voxels' centres with their label (1 background, 2 inclusion, 3 obstacle, 4 blurred,
+        5 weak) for igtl_bridge's labelmap; nothing while nobody subscribes."""
+        if self.voxel_map_pub.get_num_connections() == 0:
+            return
+        labels = self.map.state.astype(np.float32)
+        labels[self.map.weak] = 5.0
+        labels[self.map.blurred] = 4.0
+        known = np.flatnonzero(self.map.state.reshape(-1))
+        self.voxel_map_pub.publish(labelled_cloud(self.map.centers_of(known), labels.reshape(-1)[known],
+                                                  self.frames.map, rospy.Time.now()))
 
     def _publish_markers(self) -> None:
         if self.marker_pub.get_num_connections() == 0:

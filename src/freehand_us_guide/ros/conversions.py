@@ -115,6 +115,18 @@ def points_to_cloud(points: np.ndarray, frame_id: str, stamp) -> PointCloud2:
     return message
 
 
+def labelled_cloud(points: np.ndarray, labels: np.ndarray, frame_id: str, stamp) -> PointCloud2:
+    """PointCloud2 with float32 x, y, z and label fields (guide/voxel_map)."""
+    data = np.concatenate([np.asarray(points, dtype=np.float32).reshape(-1, 3),
+                           np.asarray(labels, dtype=np.float32).reshape(-1, 1)], axis=1)
+    message = points_to_cloud(np.zeros((0, 3)), frame_id, stamp)
+    message.width = len(data)
+    message.fields.append(PointField("label", 12, PointField.FLOAT32, 1))
+    message.point_step, message.row_step = 16, 16 * len(data)
+    message.data = np.ascontiguousarray(data).tobytes()
+    return message
+
+
 def cloud_to_points(message: PointCloud2) -> np.ndarray:
     """(n, 3) float array of the x, y, z fields of a PointCloud2 (float32 fields)."""
     offsets = {field.name: field.offset for field in message.fields}

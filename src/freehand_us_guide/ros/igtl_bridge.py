@@ -8,9 +8,11 @@ timestamp + ``~time_offset``); its IJK→world matrix gives the pixel size and, 
 → tf map → camera_link, mm → m (ros/sources.py explains the frames; docs/hardware.md the
 LPS/RAS conventions). ``~plus_config`` takes the calibration from a PLUS device set instead.
 
-Out (``~send_guidance``): the suggested probe pose as TRANSFORM ``GuideTargetToReference`` (the
+Out (``~send_guidance``): the suggested probe pose as TRANSFORM ``TargetToReference`` (the
 first pose of the current path, image-plane frame, mm), the next action as STRING
-``GuideNextAction``.
+``GuideNextAction``, and every ``~map_period`` s the guidance map as IMAGE ``GuideMap``: a uint8
+labelmap of the box around the known voxels (0 unknown, 1 background, 2 inclusion, 3 obstacle,
+4 blurred, 5 weak; from calculation_node's ``guide/voxel_map``), IJK→reference in mm.
 
 The protocol is pyigtl's (in ./.venv, `make deps`); io/igtl_stream.py frames it with a size
 cap, CRC check and stall timeout. Bad messages are skipped and counted by reason; the
@@ -26,7 +28,7 @@ import time
 import numpy as np
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import Image, PointCloud2
 
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 
@@ -43,6 +45,13 @@ MM = 1e-3
 DROP_REASONS = ("truncated", "oversize", "bad_crc", "unknown_type", "malformed", "bad_image", "bad_pose",
                 "no_calibration", "ignored_device")
 LPS_TO_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+_ASCII = str.maketrans({"−": "-", "×": "x", "°": " deg", "…": "...", "→": "->", "≤": "<=", "≥": ">="})
+
+
+def ascii_text(text: str) -> str:
+    """pyigtl 0.3.4 cannot send non-ASCII STRINGs (encode_text catches the wrong exception), so the
+    guidance texts go as ASCII: the usual symbols spelt out, anything else as '?'."""
+    return text.translate(_ASCII).encode("ascii", "replace").decode("ascii")
 
 
 class IgtlBridge:
@@ -68,6 +77,9 @@ class IgtlBridge:
         self.reconnect_min = param("reconnect_min", 0.1, 0.01, 10.0)
         self.reconnect_max = param("reconnect_max", 5.0, self.reconnect_min, 60.0)
         self.send_guidance = param("send_guidance", True)
+        self.map_period = param("map_period", 5.0, 0.0, 600.0)
+        self.next_map = 0.0
+        self.maps_sent = 0
         self.setup = read_probe_setup()
         self.sink = PoseSink(self.setup, pose_param("reference_to_map"))
         self.map_to_reference = invert_pose(self.sink.reference_to_map)
@@ -90,8 +102,10 @@ class IgtlBridge:
         self.image_pub = rospy.Publisher("us/image", Image, queue_size=100)
         self.diag_pub = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=5)
         if self.send_guidance:
-            rospy.Subscriber("/guide/scan_path", ScanPathMsg, self._on_path, queue_size=2)
-            rospy.Subscriber("/guide/status", GuideStatus, self._on_status, queue_size=2)
+            rospy.Subscriber("guide/scan_path", ScanPathMsg, self._on_path, queue_size=2)
+            rospy.Subscriber("guide/status", GuideStatus, self._on_status, queue_size=2)
+            if self.map_period:
+                rospy.Subscriber("guide/voxel_map", PointCloud2, self._on_map, queue_size=1, buff_size=2 ** 26)
         rospy.Timer(rospy.Duration(1.0), self._publish_diagnostics)
 
     def _calibration_from_plus(self, path: str) -> None:
@@ -259,21 +273,56 @@ class IgtlBridge:
                 return
             try:
                 self.sock.sendall(message.pack())
-            except OSError as error:
+            except (OSError, ValueError) as error:
                 self.last_error = f"send: {error}"
+                rospy.logwarn_throttle(5.0, f"igtl_bridge: could not send {message.device_name}: {error}")
 
     def _on_path(self, path: ScanPathMsg) -> None:
         if not path.poses:
             return
         target = self.map_to_reference @ pose_to_matrix(path.poses[0])
         target[:3, 3] /= MM
-        self._send(self.messages.TransformMessage(target, device_name="GuideTargetToReference"))
-        self._send(self.messages.StringMessage(path.description, device_name="GuidePath"))
+        self._send(self.messages.TransformMessage(target, device_name="TargetToReference"))
+        self._send(self.messages.StringMessage(ascii_text(path.description), device_name="GuidePath"))
 
     def _on_status(self, status: GuideStatus) -> None:
         if status.next_action != self.last_action:
             self.last_action = status.next_action
-            self._send(self.messages.StringMessage(status.next_action, device_name="GuideNextAction"))
+            self._send(self.messages.StringMessage(ascii_text(status.next_action), device_name="GuideNextAction"))
+
+    def _on_map(self, cloud: PointCloud2) -> None:
+        now = time.monotonic()
+        if now < self.next_map or self.sock is None:
+            return
+        self.next_map = now + self.map_period
+        offsets = {f.name: f.offset for f in cloud.fields}
+        names = ("x", "y", "z", "label")
+        count = cloud.width * cloud.height
+        if not set(names) <= offsets.keys() or count == 0:
+            return
+        dtype = np.dtype({"names": list(names), "formats": [np.float32] * 4,
+                          "offsets": [offsets[n] for n in names], "itemsize": cloud.point_step})
+        raw = np.frombuffer(cloud.data, dtype=dtype, count=count)
+        points = np.stack([raw[n] for n in "xyz"], axis=1).astype(float)
+        steps = [np.diff(np.unique(np.round(points[:, a], 6))) for a in range(3)]
+        steps = np.concatenate([s[s > 1e-6] for s in steps])
+        if steps.size == 0:
+            return                                  # one voxel: its size is unknown
+        voxel = float(steps.min())
+        low = points.min(axis=0)
+        index = np.rint((points - low) / voxel).astype(np.int64)
+        shape = index.max(axis=0) + 1
+        if np.prod(shape) > 50_000_000:
+            rospy.logwarn_throttle(30.0, f"igtl_bridge: guidance map of {shape.tolist()} voxels not sent")
+            return
+        labels = np.zeros(shape[::-1], dtype=np.uint8)          # OpenIGTLink (k, j, i)
+        labels[index[:, 2], index[:, 1], index[:, 0]] = np.clip(raw["label"], 0, 255).astype(np.uint8)
+        ijk_to_map = np.diag([voxel, voxel, voxel, 1.0])
+        ijk_to_map[:3, 3] = low
+        matrix = np.diag([1e3, 1e3, 1e3, 1.0]) @ self.map_to_reference @ ijk_to_map
+        self._send(self.messages.ImageMessage(labels, ijk_to_world_matrix=matrix, world_coordinate_system="ras",
+                                              device_name="GuideMap"))
+        self.maps_sent += 1
 
     # --- diagnostics ---------------------------------------------------------------------------
     def _publish_diagnostics(self, _event=None) -> None:
@@ -283,7 +332,7 @@ class IgtlBridge:
         else:
             status.level, status.message = DiagnosticStatus.ERROR, f"not connected: {self.last_error}"
         values = {"connections": self.connections, "images_published": self.images_published,
-                  "poses_published": self.poses_published}
+                  "poses_published": self.poses_published, "maps_sent": self.maps_sent}
         values.update({f"received_{kind}": count for kind, count in self.received.items()})
         values.update({f"dropped_{reason}": count for reason, count in self.drops.items()})
         status.values = [KeyValue(key, str(value)) for key, value in values.items()]

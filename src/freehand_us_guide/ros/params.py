@@ -32,6 +32,7 @@ class CalculationNodeConfig:
     roi_auto_frames: int = 300       # frames that decide the automatic region of interest
     roi_auto_idle: float = 1.0       # s without a new image that also decides it (a recording ended)
     roi_auto_margin: float = 0.01    # m added around the sweep on every side
+    map_period: float = 2.0          # s between guide/voxel_map clouds (only while subscribed; 0: never)
 
     def validate(self) -> None:
         check_range("node/tf_timeout", self.tf_timeout, 0.0, 10.0)
@@ -45,6 +46,7 @@ class CalculationNodeConfig:
         check_range("node/roi_auto_frames", self.roi_auto_frames, 1, 100000)
         check_range("node/roi_auto_idle", self.roi_auto_idle, 0.05, 600.0)
         check_range("node/roi_auto_margin", self.roi_auto_margin, 0.0, 0.5)
+        check_range("node/map_period", self.map_period, 0.0, 600.0)
         if not isinstance(self.roi_auto, bool):
             raise ValueError(f"parameter 'node/roi_auto' = {self.roi_auto!r} must be true or false")
 

@@ -398,7 +398,7 @@ def test_cli_rejects_bad_arguments(tmp_path):
     from freehand_us_guide.reconstruct_cli import main
 
     with pytest.raises(SystemExit):
-        main(["--plus-seq", "s.mha", "--out", str(tmp_path / "v.nrrd"), "--plus-config", "c.xml"])
+        main(["--plus-seq", "s.mha", "--out", str(tmp_path / "v.vtk"), "--plus-config", "c.xml"])
     with pytest.raises(SystemExit, match="plus-config"):
         main(["--plus-seq", "s.mha", "--out", str(tmp_path / "v.mha")])
     with pytest.raises(SystemExit):
@@ -447,6 +447,8 @@ def write_session_bag(path, rows: int, columns: int, count: int):
 
 
 def test_cli_reconstructs_a_session_bag(tmp_path, capsys):
+    # Bag reading goes through ros/conversions.py, which needs the generated messages.
+    pytest.importorskip("freehand_us_guide.msg", reason="generated messages: run inside the catkin workspace")
     from freehand_us_guide.io.volume_export import load_volume
     from freehand_us_guide.reconstruct_cli import main
 

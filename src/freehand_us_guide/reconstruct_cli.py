@@ -1,29 +1,44 @@
 """`reconstruct`: offline volume (and point cloud) from a PLUS sequence or a recorded session bag.
 
     reconstruct --plus-seq S.igs.mha --plus-config C.xml --out V.nii.gz
-    reconstruct --bag session.bag --probe-config config/probe.yaml --out V.mha --points P.ply
+    reconstruct --bag session.bag --probe-config config/probe.yaml --out V.nrrd --points P.ply
+    reconstruct --bag session.bag --probe-config config/probe.yaml --out V.nrrd --map map_after_path_007.npz
 
 Settings come from the PLUS config (or the defaults for a bag) unless given on the command line.
-The output format follows the extension (.nii, .nii.gz, .mha, .mhd; points .ply or .pcd).
+The output format follows the extension (.nii, .nii.gz, .mha, .mhd, .nrrd; points .ply or .pcd).
+With --map, a guidance-map snapshot is also written as a 3D Slicer labelmap (NRRD + colour table).
+Every input is checked before any work; a bad one ends with one line on stderr and exit code 1.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import pathlib
 import sys
+import tempfile
 import time
+import zipfile
 
 import numpy as np
+import yaml
 
 from .config import from_mapping, load_yaml
-from .geometry import ImageGeometry, make_pose, matrix_from_quaternion
+from .geometry import ImageGeometry
 from .image_analysis import ImageAnalyzer
+from .io.map_io import load_map
 from .io.plus import frame_transforms, read_plus_config, read_plus_sequence
-from .io.volume_export import POINT_CLOUD_SUFFIXES, VOLUME_SUFFIXES, save_point_cloud, save_volume
+from .io.volume_export import (POINT_CLOUD_SUFFIXES, VOLUME_SUFFIXES, export_guidance_labelmap,
+                               save_point_cloud, save_volume)
 from .reconstruction import (COMPOUNDINGS, INTERPOLATIONS, ReconstructionConfig, VolumeCompounder,
-                             grid_from_frames, labelled_point_cloud, pixel_to_probe_matrix, reconstruct)
+                             grid_from_frames, labelled_point_cloud, pixel_to_probe_matrix)
 
 BAG_CHUNK_FRAMES = 256  # frames decoded from a bag at a time (bounds memory on long sessions)
+PROGRESS_STEPS = 10     # progress lines while compounding: every 10 % of the frames
+
+
+class InputError(ValueError):
+    """A bad input found before any work; its message is the one line reconstruct prints."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -45,6 +60,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--point-thinning", type=float, metavar="M",
                         help="keep one point per label and cube of this size in metres (default: spacing)")
     parser.add_argument("--image-topic", default="/us/image", help="bag image topic (mono8)")
+    parser.add_argument("--map", metavar="M",
+                        help="guidance-map snapshot (.npz, calculation_node's map_after_path_*.npz) to write "
+                             "as a 3D Slicer labelmap too")
+    parser.add_argument("--labelmap", metavar="PREFIX",
+                        help="with --map: write PREFIX-label.nrrd and PREFIX-label_ColorTable.ctbl "
+                             "(default: --out without its extension)")
     return parser
 
 
@@ -95,132 +116,192 @@ class _PointCollector:
         return len(points)
 
 
-def _run_plus(args) -> tuple:
-    if not args.plus_config:
+class _Progress:
+    """Prints ``reconstruct: 40 % (84/210 frames)`` each time another 10 % of the frames is in."""
+
+    def __init__(self, total: int):
+        self.total, self.done, self.shown = total, 0, 0
+
+    def chunk(self) -> int:
+        """Frames per step, so that every 10 % is reported."""
+        return max(1, math.ceil(self.total / PROGRESS_STEPS))
+
+    def add(self, frames: int) -> None:
+        self.done += frames
+        step = min(PROGRESS_STEPS, self.done * PROGRESS_STEPS // max(self.total, 1))
+        if step > self.shown:
+            self.shown = step
+            print(f"reconstruct: {100 * step // PROGRESS_STEPS} % ({self.done}/{self.total} frames)", flush=True)
+
+
+def _check_file(path: str | None, what: str) -> None:
+    if path is not None and not pathlib.Path(path).is_file():
+        raise InputError(f"{path}: no such {what}" if not pathlib.Path(path).exists()
+                         else f"{path}: not a file ({what} expected)")
+
+
+def _check_writable(path: str | None) -> None:
+    """The folder of ``path`` exists and a file can be created in it (a real write, so that a
+    read-only file system is found too, whoever runs this)."""
+    if path is None:
+        return
+    folder = pathlib.Path(path).parent
+    if not folder.is_dir():
+        raise InputError(f"{path}: output folder {folder} does not exist")
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".reconstruct-", suffix=".tmp"):
+            pass
+    except OSError as error:
+        raise InputError(f"{path}: output folder {folder} cannot be written: {error.strerror or error}") from None
+
+
+def _labelmap_prefix(args) -> str | None:
+    if args.map is None:
+        return None
+    if args.labelmap:
+        return args.labelmap
+    name = args.out
+    for suffix in VOLUME_SUFFIXES:
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def _check_arguments(args) -> None:
+    """What needs nothing but the command line (a SystemExit with one line, as argparse's)."""
+    for path, allowed in ((args.out, VOLUME_SUFFIXES), (args.points, POINT_CLOUD_SUFFIXES)):
+        if path and not path.lower().endswith(allowed):
+            raise SystemExit(f"reconstruct: {path} must end in one of {', '.join(allowed)}")
+    if args.plus_seq and not args.plus_config:
         raise SystemExit("reconstruct: --plus-seq needs --plus-config")
+    if args.bag and not args.probe_config:
+        raise SystemExit("reconstruct: --bag needs --probe-config (the package's config/probe.yaml)")
+    if args.labelmap and not args.map:
+        raise SystemExit("reconstruct: --labelmap needs --map (a guidance-map snapshot .npz)")
+
+
+def _check_files(args) -> None:
+    _check_file(args.plus_seq, "PLUS sequence file")
+    _check_file(args.plus_config, "PLUS configuration file")
+    _check_file(args.bag, "bag file")
+    _check_file(args.probe_config, "probe configuration file")
+    _check_file(args.map, "guidance-map snapshot")
+    prefix = _labelmap_prefix(args)
+    for path in (args.out, args.points, prefix and prefix + "-label.nrrd"):
+        _check_writable(path)
+
+
+def _load_map(args):
+    if args.map is None:
+        return None
+    try:
+        return load_map(args.map)
+    except (ValueError, zipfile.BadZipFile, KeyError, EOFError) as error:
+        text = str(error)
+        if not text.startswith(str(args.map)):
+            text = f"{args.map}: not a guidance-map snapshot (.npz from calculation_node): {text}"
+        raise InputError(text) from None
+
+
+def _prepare_plus(args) -> dict:
+    """Read and check the PLUS inputs: frames, transforms, settings."""
     sequence = read_plus_sequence(args.plus_seq)
     plus = read_plus_config(args.plus_config)
     config = _apply_overrides(plus.reconstruction, args)
     matrices, valid = frame_transforms(sequence, plus)
-    frames = sequence.images
-    result = reconstruct(frames, matrices, config, valid=valid)
+    if not np.any(valid):
+        raise InputError(f"{args.plus_seq}: no frame has a valid transform to the reference frame")
+    return {"sequence": sequence, "config": config, "matrices": matrices, "valid": valid}
+
+
+def _run_plus(args, prepared: dict) -> tuple:
+    frames, matrices, valid = prepared["sequence"].images, prepared["matrices"], prepared["valid"]
+    config = prepared["config"]
+    rows, columns = frames.shape[1:]
+    grid = grid_from_frames(matrices[valid], rows, columns, config)
+    compounder = VolumeCompounder(grid, config, rows, columns, dtype=frames.dtype)
     collector = None
     if args.points:
-        geometry = _plus_geometry(matrices[valid][0], *frames.shape[1:])
+        geometry = _plus_geometry(matrices[valid][0], rows, columns)
         collector = _PointCollector(geometry, args.point_thinning or min(config.spacing))
-        collector.add(frames, matrices, valid)
-    return result, collector, len(frames)
+    progress = _Progress(len(frames))
+    step = progress.chunk()
+    for first in range(0, len(frames), step):
+        part = slice(first, first + step)
+        compounder.add(frames[part], matrices[part], valid[part])
+        if collector is not None:
+            collector.add(frames[part], matrices[part], valid[part])
+        progress.add(len(frames[part]))
+    return compounder.result(), collector, len(frames)
 
 
-def _transform_matrix(transform) -> np.ndarray:
-    t, q = transform.translation, transform.rotation
-    return make_pose(matrix_from_quaternion([q.x, q.y, q.z, q.w]), [t.x, t.y, t.z])
-
-
-def _as_transform_stamped(recorded):
-    """Copy a bag's TransformStamped (rosbag gives its own generated class) into the real message
-    type, which tf2 expects."""
-    from geometry_msgs.msg import Quaternion, TransformStamped, Vector3
-
-    message = TransformStamped()
-    message.header.stamp = recorded.header.stamp
-    message.header.frame_id = recorded.header.frame_id
-    message.child_frame_id = recorded.child_frame_id
-    t, q = recorded.transform.translation, recorded.transform.rotation
-    message.transform.translation = Vector3(t.x, t.y, t.z)
-    message.transform.rotation = Quaternion(q.x, q.y, q.z, q.w)
-    return message
-
-
-def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str) -> np.ndarray:
-    """The reference → probe pose at the stamp of each image on ``image_topic`` (n × 4 × 4,
-    metres; NaN where tf cannot answer), from the bag's /tf and /tf_static."""
-    import rospy
-    import tf2_ros
-
-    start, end = bag.get_start_time(), bag.get_end_time()
-    buffer = tf2_ros.BufferCore(rospy.Duration(max(end - start, 0.0) + 10.0))
-    for topic, message, _ in bag.read_messages(topics=["/tf", "/tf_static"]):
-        for recorded in message.transforms:
-            transform = _as_transform_stamped(recorded)
-            if topic == "/tf_static":
-                buffer.set_transform_static(transform, "bag")
-            else:
-                buffer.set_transform(transform, "bag")
-    poses = []
-    for _, message, _ in bag.read_messages(topics=[image_topic]):
-        try:
-            found = buffer.lookup_transform_core(reference_frame, probe_frame, message.header.stamp)
-            poses.append(_transform_matrix(found.transform))
-        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException):
-            poses.append(np.full((4, 4), np.nan))
-    return np.array(poses).reshape(-1, 4, 4)
-
-
-def _image_array(message, geometry: ImageGeometry) -> np.ndarray:
-    if message.encoding != "mono8":
-        raise ValueError(f"image encoding {message.encoding!r}, reconstruct needs mono8")
-    if (message.height, message.width) != (geometry.rows, geometry.columns):
-        raise ValueError(f"image is {message.height} × {message.width}, the probe config says "
-                         f"{geometry.rows} × {geometry.columns}")
-    rows = np.frombuffer(message.data, dtype=np.uint8).reshape(message.height, message.step)
-    return rows[:, : message.width]
+def _load_probe(path: str) -> tuple[ImageGeometry, str, str]:
+    try:
+        probe = load_yaml(path)
+    except yaml.YAMLError as error:
+        raise InputError(f"{path}: not valid YAML: {' '.join(str(error).split())}") from None
+    if not isinstance(probe, dict):
+        raise InputError(f"{path}: a probe YAML mapping (frames, image) is needed, got {type(probe).__name__}")
+    if "probe" in probe and "image" not in probe and isinstance(probe["probe"], dict):
+        probe = probe["probe"]   # the ROS parameter file with its namespace
+    try:
+        geometry = from_mapping(ImageGeometry, probe.get("image"), "image")
+    except (TypeError, ValueError) as error:
+        raise InputError(f"{path}: {error}") from None
+    frames_names = probe.get("frames") or {}
+    return geometry, frames_names.get("map", "map"), frames_names.get("probe", "probe")
 
 
 def _run_bag(args) -> tuple:
-    try:
-        import rosbag
-    except ImportError as error:
-        raise SystemExit(f"reconstruct: --bag needs the ROS 'rosbag' Python package "
-                         f"(Debian: python3-rosbag): {error}")
-    if not args.probe_config:
-        raise SystemExit("reconstruct: --bag needs --probe-config (the package's config/probe.yaml)")
-    probe = load_yaml(args.probe_config)
-    geometry = from_mapping(ImageGeometry, probe.get("image"), "image")
-    frames_names = probe.get("frames", {})
-    reference_frame, probe_frame = frames_names.get("map", "map"), frames_names.get("probe", "probe")
+    from .ros import bag_io   # ROS only for --bag
+
+    geometry, reference_frame, probe_frame = _load_probe(args.probe_config)
     config = _apply_overrides(ReconstructionConfig(), args)
     pixel_to_probe = pixel_to_probe_matrix(geometry)
-    with rosbag.Bag(args.bag) as bag:
-        poses = read_bag_poses(bag, args.image_topic, reference_frame, probe_frame)
-        if len(poses) == 0:
-            raise SystemExit(f"reconstruct: no message on {args.image_topic} in {args.bag}")
+    with bag_io.session_bag(args.bag) as bag:
+        count = bag_io.check_session_bag(bag, args.bag, args.image_topic)
+        poses = bag_io.read_bag_poses(bag, args.image_topic, reference_frame, probe_frame)
         valid = np.all(np.isfinite(poses), axis=(1, 2))
+        if not np.any(valid):
+            raise InputError(f"{args.bag}: no image on {args.image_topic} has a {reference_frame} → "
+                             f"{probe_frame} pose on /tf at its stamp")
+        # Every input is checked: the work starts.
         matrices = np.where(valid[:, None, None], poses, np.eye(4)) @ pixel_to_probe
         grid = grid_from_frames(matrices[valid], geometry.rows, geometry.columns, config)
         compounder = VolumeCompounder(grid, config, geometry.rows, geometry.columns,
                                       mask=geometry.fan_mask())
         collector = (_PointCollector(geometry, args.point_thinning or min(config.spacing))
                      if args.points else None)
-        chunk, first = [], 0
-
-        def flush() -> None:
+        progress = _Progress(count)
+        first = 0
+        for chunk in bag_io.iter_bag_images(bag, args.bag, args.image_topic, geometry.rows, geometry.columns,
+                                            min(BAG_CHUNK_FRAMES, progress.chunk())):
             part = slice(first, first + len(chunk))
-            compounder.add(np.stack(chunk), matrices[part], valid[part])
+            compounder.add(chunk, matrices[part], valid[part])
             if collector is not None:
-                collector.add(np.stack(chunk), matrices[part], valid[part])
-
-        for _, message, _ in bag.read_messages(topics=[args.image_topic]):
-            chunk.append(_image_array(message, geometry))
-            if len(chunk) == BAG_CHUNK_FRAMES:
-                flush()
-                first, chunk = first + len(chunk), []
-        if chunk:
-            flush()
+                collector.add(chunk, matrices[part], valid[part])
+            first += len(chunk)
+            progress.add(len(chunk))
     return compounder.result(), collector, len(poses)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    for path, allowed in ((args.out, VOLUME_SUFFIXES), (args.points, POINT_CLOUD_SUFFIXES)):
-        if path and not path.lower().endswith(allowed):
-            raise SystemExit(f"reconstruct: {path} must end in one of {', '.join(allowed)}")
+    _check_arguments(args)
     began = time.perf_counter()
     try:
-        result, collector, frames = _run_plus(args) if args.plus_seq else _run_bag(args)
+        # Every input is read and checked before the work: the files, the output folders, the
+        # configs, the sequence or the bag's index and poses, the map snapshot.
+        _check_files(args)
+        voxel_map = _load_map(args)
+        if args.plus_seq:
+            prepared = _prepare_plus(args)
+            result, collector, frames = _run_plus(args, prepared)
+        else:
+            result, collector, frames = _run_bag(args)
         save_volume(args.out, result.volume)
-    except (ValueError, OSError) as error:
-        print(f"reconstruct: {error}", file=sys.stderr)
+    except (ValueError, OSError) as error:   # InputError, BagImageError, format errors
+        print(f"reconstruct: {' '.join(str(error).split())}", file=sys.stderr)
         return 1
     grid = result.volume.grid
     print(f"reconstruct: {result.frames_used}/{frames} frames → {args.out}: "
@@ -231,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     if collector is not None:
         count = collector.save(args.points)
         print(f"reconstruct: {count} inclusion and obstacle points → {args.points}")
+    if voxel_map is not None:
+        labels, table = export_guidance_labelmap(voxel_map, _labelmap_prefix(args))
+        print(f"reconstruct: guidance map {args.map} → labelmap {labels}, colour table {table}")
     return 0
 
 

@@ -106,7 +106,10 @@ def read_metaimage(path) -> MetaImage:
     count = int(np.prod(dims)) * channels
     if is_true(fields.get("CompressedData", "False")):
         size = int(fields.get("CompressedDataSize", str(len(payload))))
-        payload = zlib.decompress(payload[:size])
+        try:
+            payload = zlib.decompress(payload[:size])
+        except zlib.error as error:
+            raise ValueError(f"{path}: compressed pixel data is damaged or cut short ({error})") from None
     if len(payload) < count * dtype.itemsize:
         raise ValueError(f"{path}: {len(payload)} bytes of pixel data, {count * dtype.itemsize} expected")
     shape = tuple(reversed(dims)) + ((channels,) if channels > 1 else ())

@@ -180,7 +180,10 @@ def _refuse_unsupported(element) -> None:
 
 def read_plus_config(path) -> PlusConfig:
     """CoordinateDefinitions and VolumeReconstruction of a PLUS configuration file."""
-    root = ET.parse(path).getroot()
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as error:
+        raise ValueError(f"{path}: not a well-formed PLUS configuration XML: {error}") from None
     recon = next(root.iter("VolumeReconstruction"), None)
     if recon is None:
         raise ValueError(f"{path}: no VolumeReconstruction element")

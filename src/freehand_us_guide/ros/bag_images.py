@@ -15,7 +15,9 @@ class BagImageError(ValueError):
     """The bag cannot be read, has no such image topic, or holds frames analyze cannot use."""
 
 
-def _open(path: str):
+def open_bag(path: str):
+    """``rosbag.Bag(path)`` for reading; BagImageError (one line) when rosbag is missing, the file
+    is absent or not a bag, or the bag has no index (with the ``rosbag reindex`` hint)."""
     try:
         import rosbag
     except ImportError as error:
@@ -23,6 +25,9 @@ def _open(path: str):
                             f"{error}") from None
     try:
         return rosbag.Bag(path)
+    except rosbag.ROSBagUnindexedException:
+        raise BagImageError(f"{path}: the bag has no index (recording cut short?); repair it with "
+                            f"'rosbag reindex {path}'") from None
     except (rosbag.ROSBagException, OSError, ValueError) as error:
         raise BagImageError(f"{path}: not a readable rosbag: {error}") from None
 
@@ -30,7 +35,7 @@ def _open(path: str):
 def count_images(path: str, topic: str) -> int:
     """Number of messages on ``topic``; BagImageError when the bag is unreadable or the topic is
     absent or not sensor_msgs/Image."""
-    with _open(path) as bag:
+    with open_bag(path) as bag:
         topics = bag.get_type_and_topic_info().topics
         if topic not in topics:
             images = sorted(name for name, info in topics.items() if info.msg_type == IMAGE_TYPE)
@@ -43,7 +48,7 @@ def count_images(path: str, topic: str) -> int:
 
 def check_first_image(path: str, topic: str) -> tuple[int, int]:
     """(rows, columns) of the first frame on ``topic``, after checking its encoding."""
-    with _open(path) as bag:
+    with open_bag(path) as bag:
         for _, message, _ in bag.read_messages(topics=[topic]):
             return _array(message, path, 0).shape
     raise BagImageError(f"{path}: no message on {topic}")
@@ -62,7 +67,7 @@ def _array(message, path: str, index: int, shape: tuple | None = None) -> np.nda
 def read_bag_images(path: str, topic: str) -> tuple[np.ndarray, np.ndarray]:
     """Frames (n, rows, columns) uint8 and their header stamps (s) of every image on ``topic``."""
     frames, stamps = [], []
-    with _open(path) as bag:
+    with open_bag(path) as bag:
         for index, (_, message, _) in enumerate(bag.read_messages(topics=[topic])):
             shape = frames[0].shape if frames else None
             frames.append(np.array(_array(message, path, index, shape), dtype=np.uint8))

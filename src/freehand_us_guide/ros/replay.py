@@ -13,6 +13,7 @@ recording's reference frame so that the mean probe handle axis points up (map z 
 """
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -62,6 +63,12 @@ class Replay:
         self.loop = param("loop", False)
         self.clock = param("clock", True)
         self.start_delay = param("start_delay", 2.0, 0.0, 60.0)
+        file_timeout = param("file_timeout", 0.0, 0.0, 600.0)   # s to wait for the file to appear
+        deadline = time.monotonic() + file_timeout
+        while not os.path.exists(self.file) and time.monotonic() < deadline and not rospy.is_shutdown():
+            time.sleep(0.1)
+        if not os.path.exists(self.file):
+            fatal(f"parameter '~file' = {self.file!r}: no such file")
         self.published = 0
         self.skipped = 0
         self.image_pub = rospy.Publisher("us/image", Image, queue_size=100)

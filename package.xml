@@ -14,10 +14,13 @@
   <buildtool_depend>catkin</buildtool_depend>
 
   <build_depend>message_generation</build_depend>
-  <build_depend>libpcl-all-dev</build_depend>
-  <build_depend>eigen</build_depend>
   <build_export_depend>message_runtime</build_export_depend>
   <exec_depend>message_runtime</exec_depend>
+  <!-- include/freehand_us_guide/scan_plane_estimator.h includes PCL and Eigen headers (export);
+       PCL also for its shared libraries at run time -->
+  <depend>libpcl-all-dev</depend>
+  <build_depend>eigen</build_depend>
+  <build_export_depend>eigen</build_export_depend>
 
   <depend>roscpp</depend>
   <depend>rospy</depend>
@@ -30,11 +33,18 @@
   <depend>tf2_eigen</depend>
   <depend>pcl_conversions</depend>
 
+  <!-- Python imports, subprocesses and launch-file nodes; test/test_package_xml.py checks them -->
   <exec_depend>tf2_py</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>rosbag</exec_depend>
+  <exec_depend>genpy</exec_depend>
+  <exec_depend>rosgraph</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>roslaunch</exec_depend>
+  <exec_depend>catkin</exec_depend>
   <exec_depend>rviz</exec_depend>
+  <exec_depend>python3-rospkg</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
@@ -45,6 +55,8 @@
 
   <test_depend>rostest</test_depend>
   <test_depend>rosunit</test_depend>
+  <test_depend>rosnode</test_depend>
   <test_depend>gtest</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pil</test_depend>
 </package>

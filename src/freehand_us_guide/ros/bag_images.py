@@ -36,14 +36,19 @@ def count_images(path: str, topic: str) -> int:
     """Number of messages on ``topic``; BagImageError when the bag is unreadable or the topic is
     absent or not sensor_msgs/Image."""
     with open_bag(path) as bag:
-        topics = bag.get_type_and_topic_info().topics
-        if topic not in topics:
-            images = sorted(name for name, info in topics.items() if info.msg_type == IMAGE_TYPE)
-            raise BagImageError(f"{path}: no topic {topic}; image topics in the bag: "
-                                f"{', '.join(images) or 'none'}")
-        if topics[topic].msg_type != IMAGE_TYPE:
-            raise BagImageError(f"{path}: {topic} is {topics[topic].msg_type}, not {IMAGE_TYPE}")
-        return int(topics[topic].message_count)
+        return image_topic_count(bag, path, topic)
+
+
+def image_topic_count(bag, path: str, topic: str) -> int:
+    """:func:`count_images` on a bag already open."""
+    topics = bag.get_type_and_topic_info().topics
+    if topic not in topics:
+        images = sorted(name for name, info in topics.items() if info.msg_type == IMAGE_TYPE)
+        raise BagImageError(f"{path}: no topic {topic}; image topics in the bag: "
+                            f"{', '.join(images) or 'none'}")
+    if topics[topic].msg_type != IMAGE_TYPE:
+        raise BagImageError(f"{path}: {topic} is {topics[topic].msg_type}, not {IMAGE_TYPE}")
+    return int(topics[topic].message_count)
 
 
 def check_first_image(path: str, topic: str) -> tuple[int, int]:

@@ -9,7 +9,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .bag_images import IMAGE_TYPE, BagImageError, open_bag
+from .bag_images import BagImageError, image_topic_count, open_bag
 
 TF_TOPICS = ("/tf", "/tf_static")
 
@@ -42,15 +42,9 @@ def session_bag(path: str):
 def check_session_bag(bag, path: str, image_topic: str) -> int:
     """Number of images on ``image_topic``; BagImageError when the topic is absent, not
     sensor_msgs/Image, empty, or the bag has no /tf."""
-    topics = bag.get_type_and_topic_info().topics
-    if image_topic not in topics:
-        images = sorted(name for name, info in topics.items() if info.msg_type == IMAGE_TYPE)
-        raise BagImageError(f"{path}: no topic {image_topic}; image topics in the bag: {', '.join(images) or 'none'}")
-    if topics[image_topic].msg_type != IMAGE_TYPE:
-        raise BagImageError(f"{path}: {image_topic} is {topics[image_topic].msg_type}, not {IMAGE_TYPE}")
-    if not any(topic in topics for topic in TF_TOPICS):
+    count = image_topic_count(bag, path, image_topic)
+    if not any(topic in bag.get_type_and_topic_info().topics for topic in TF_TOPICS):
         raise BagImageError(f"{path}: no /tf or /tf_static, so no probe pose (record with record:=true)")
-    count = int(topics[image_topic].message_count)
     if count == 0:
         raise BagImageError(f"{path}: no message on {image_topic}")
     return count

@@ -53,7 +53,9 @@ class CalculationNode:
         self.roi_poses: dict = {}           # roi_auto: stamp → (pose, geometry) of the frames seen so far
         self.map = self.session = None
         self.geometry = self.probe.image
-        if not self.config.node.roi_auto:
+        if self.config.node.roi_auto and self.config.node.resume_map:
+            rospy.logwarn("node/roi_auto is ignored: the region of interest is the resumed map's (node/resume_map)")
+        if not self.config.node.roi_auto or self.config.node.resume_map:
             self._build_core(self._initial_map(), self.probe.image, self.config.planner)
         self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
         self.images: collections.deque = collections.deque()

@@ -120,6 +120,27 @@ def test_bag_without_the_image_topic(tmp_path, capsys):
     assert_one_line(code, out, err, "no topic /camera/image", "/us/image")
 
 
+def test_bag_images_of_another_size_than_the_probe_config(tmp_path, capsys):
+    pytest.importorskip("freehand_us_guide.msg", reason="generated messages: run inside the catkin workspace")
+    bag = tmp_path / "s.bag"
+    write_session_bag(bag, 20, 30, 3)
+    code, out, err = run(capsys, ["--bag", bag, "--probe-config", probe_yaml(tmp_path, rows=40), "--out",
+                                  tmp_path / "v.mha"])
+    assert_one_line(code, out, err, "image 0 on /us/image", "20×30, expected 40×30")
+
+
+def test_bag_progress_and_nrrd(tmp_path, capsys):
+    pytest.importorskip("freehand_us_guide.msg", reason="generated messages: run inside the catkin workspace")
+    bag = tmp_path / "s.bag"
+    write_session_bag(bag, 20, 30, 11)     # 12 images, the first before any tf
+    code, out, err = run(capsys, ["--bag", bag, "--probe-config", probe_yaml(tmp_path), "--out", tmp_path / "v.nrrd",
+                                  "--spacing", "0.001"])
+    assert code == 0 and err == ""
+    progress = [line.split(": ")[1] for line in out.splitlines() if " % (" in line]
+    assert progress == [f"{p} % ({-(-12 * p // 100)}/12 frames)" for p in range(10, 101, 10)]
+    assert "11/12 frames" in out and load_volume(tmp_path / "v.nrrd").grid.shape == (30, 11, 20)
+
+
 @pytest.mark.parametrize("missing", ["--plus-seq", "--plus-config", "--map"])
 def test_missing_plus_files(tmp_path, capsys, missing):
     sequence, config = plus_inputs(tmp_path)

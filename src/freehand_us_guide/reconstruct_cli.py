@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import math
 import pathlib
 import sys
@@ -122,9 +123,14 @@ class _Progress:
     def __init__(self, total: int):
         self.total, self.done, self.shown = total, 0, 0
 
-    def chunk(self) -> int:
-        """Frames per step, so that every 10 % is reported."""
-        return max(1, math.ceil(self.total / PROGRESS_STEPS))
+    def slices(self, most: int | None = None) -> list[slice]:
+        """Consecutive frame ranges covering all frames, each ending on a 10 % step or after
+        ``most`` frames, so that every step is reported when it is reached."""
+        ends = {math.ceil(self.total * k / PROGRESS_STEPS) for k in range(1, PROGRESS_STEPS + 1)}
+        if most:
+            ends |= set(range(most, self.total, most))
+        starts = [0] + sorted(ends)[:-1]
+        return [slice(a, b) for a, b in zip(starts, sorted(ends)) if b > a]
 
     def add(self, frames: int) -> None:
         self.done += frames
@@ -225,9 +231,7 @@ def _run_plus(args, prepared: dict) -> tuple:
         geometry = _plus_geometry(matrices[valid][0], rows, columns)
         collector = _PointCollector(geometry, args.point_thinning or min(config.spacing))
     progress = _Progress(len(frames))
-    step = progress.chunk()
-    for first in range(0, len(frames), step):
-        part = slice(first, first + step)
+    for part in progress.slices():
         compounder.add(frames[part], matrices[part], valid[part])
         if collector is not None:
             collector.add(frames[part], matrices[part], valid[part])
@@ -259,28 +263,27 @@ def _run_bag(args) -> tuple:
     config = _apply_overrides(ReconstructionConfig(), args)
     pixel_to_probe = pixel_to_probe_matrix(geometry)
     with bag_io.session_bag(args.bag) as bag:
-        count = bag_io.check_session_bag(bag, args.bag, args.image_topic)
+        bag_io.check_session_bag(bag, args.bag, args.image_topic)
         poses = bag_io.read_bag_poses(bag, args.image_topic, reference_frame, probe_frame)
         valid = np.all(np.isfinite(poses), axis=(1, 2))
         if not np.any(valid):
             raise InputError(f"{args.bag}: no image on {args.image_topic} has a {reference_frame} → "
                              f"{probe_frame} pose on /tf at its stamp")
-        # Every input is checked: the work starts.
+        next(bag_io.iter_bag_images(bag, args.bag, args.image_topic, geometry.rows, geometry.columns))
+        # Every input is checked (the first image's encoding and size too): the work starts.
         matrices = np.where(valid[:, None, None], poses, np.eye(4)) @ pixel_to_probe
         grid = grid_from_frames(matrices[valid], geometry.rows, geometry.columns, config)
         compounder = VolumeCompounder(grid, config, geometry.rows, geometry.columns,
                                       mask=geometry.fan_mask())
         collector = (_PointCollector(geometry, args.point_thinning or min(config.spacing))
                      if args.points else None)
-        progress = _Progress(count)
-        first = 0
-        for chunk in bag_io.iter_bag_images(bag, args.bag, args.image_topic, geometry.rows, geometry.columns,
-                                            min(BAG_CHUNK_FRAMES, progress.chunk())):
-            part = slice(first, first + len(chunk))
+        progress = _Progress(len(poses))
+        images = bag_io.iter_bag_images(bag, args.bag, args.image_topic, geometry.rows, geometry.columns)
+        for part in progress.slices(BAG_CHUNK_FRAMES):
+            chunk = np.stack(list(itertools.islice(images, part.stop - part.start)))
             compounder.add(chunk, matrices[part], valid[part])
             if collector is not None:
                 collector.add(chunk, matrices[part], valid[part])
-            first += len(chunk)
             progress.add(len(chunk))
     return compounder.result(), collector, len(poses)
 

@@ -83,23 +83,16 @@ def read_bag_poses(bag, image_topic: str, reference_frame: str, probe_frame: str
     return np.array(poses).reshape(-1, 4, 4)
 
 
-def iter_bag_images(bag, path: str, image_topic: str, rows: int, columns: int,
-                    chunk: int) -> Iterator[np.ndarray]:
-    """The mono8 images on ``image_topic`` as (≤ chunk, rows, columns) uint8 arrays, in bag order;
-    BagImageError for an image of another encoding or size."""
+def iter_bag_images(bag, path: str, image_topic: str, rows: int, columns: int) -> Iterator[np.ndarray]:
+    """The mono8 images on ``image_topic`` as (rows, columns) uint8 arrays, in bag order, one at a
+    time; BagImageError for an image of another encoding or size."""
     conversions = _conversions()
-    frames = []
     for index, (_, message, _) in enumerate(bag.read_messages(topics=[image_topic])):
         try:
-            frames.append(conversions.image_to_array(message, rows, columns))
+            yield conversions.image_to_array(message, rows, columns)
         except conversions.InvalidInput as error:
             raise BagImageError(f"{path}: image {index} on {image_topic}: {error} "
                                 "(reconstruct needs mono8 images of the probe config's size)") from None
-        if len(frames) == chunk:
-            yield np.stack(frames)
-            frames = []
-    if frames:
-        yield np.stack(frames)
 
 
 __all__ = ["BagImageError", "check_session_bag", "iter_bag_images", "open_bag", "read_bag_poses", "session_bag"]

@@ -62,7 +62,9 @@ class Replay:
         self.rate = param("rate", 1.0, 0.01, 100.0)
         self.loop = param("loop", False)
         self.clock = param("clock", True)
-        self.start_delay = param("start_delay", 2.0, 0.0, 60.0)
+        self.start_delay = param("start_delay", 0.5, 0.0, 60.0)
+        self.start_timeout = param("start_timeout", 30.0, 0.0, 600.0)
+        self.wait_for_node = param("wait_for_node", "calculation_node")
         file_timeout = param("file_timeout", 0.0, 0.0, 600.0)   # s to wait for the file to appear
         deadline = time.monotonic() + file_timeout
         while not os.path.exists(self.file) and time.monotonic() < deadline and not rospy.is_shutdown():
@@ -184,11 +186,28 @@ class Replay:
         rospy.spin()
 
     def _wait_for_subscribers(self) -> None:
-        """Give the other nodes ``~start_delay`` s to subscribe, so the first frames are not lost."""
-        deadline = time.monotonic() + self.start_delay
-        while time.monotonic() < deadline and self.image_pub.get_num_connections() == 0:
+        """Wait (up to ``~start_timeout`` s) until ``~wait_for_node`` subscribes to the image topic and
+        every subscriber the master knows is connected, then ``~start_delay`` s, so that no frame is
+        published before calculation_node listens."""
+        import rosgraph
+        topic = self.image_pub.resolved_name
+        wanted = rospy.resolve_name(self.wait_for_node) if self.wait_for_node else ""
+        master = rosgraph.Master(rospy.get_name())
+        deadline = time.monotonic() + self.start_timeout
+        while time.monotonic() < deadline and not rospy.is_shutdown():
+            try:
+                subscribers = dict(master.getSystemState()[1]).get(topic, [])
+            except (OSError, rosgraph.MasterException):
+                subscribers = []
+            if subscribers and (not wanted or wanted in subscribers) \
+                    and self.image_pub.get_num_connections() >= len(subscribers):
+                break
             time.sleep(0.05)
-        time.sleep(min(0.5, self.start_delay))
+        else:
+            if not rospy.is_shutdown():
+                rospy.logwarn(f"replay: {wanted or 'nobody'} did not subscribe to {topic} within "
+                              f"{self.start_timeout:.0f} s; playing anyway")
+        time.sleep(self.start_delay)
 
     def run(self) -> None:
         if self.file.endswith(".bag"):

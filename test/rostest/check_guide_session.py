@@ -5,10 +5,12 @@ import os
 import shutil
 import unittest
 
+import numpy as np
 import rospy
 import rostest
 from sensor_msgs.msg import Image
 
+from freehand_us_guide.io.nrrd import read_nrrd
 from freehand_us_guide.msg import GuideStatus, ScanPath
 
 
@@ -60,6 +62,11 @@ class GuideSessionTest(unittest.TestCase):
         self.assertAlmostEqual(summary["final_coverage"], final.coverage, delta=0.01)
         self.assertEqual(len(summary["paths"]), final.paths_suggested)
         self.assertTrue(os.path.exists(os.path.join(self.results, "coverage.png")))
+        # The guidance map as a 3D Slicer labelmap: as many known voxels as the last status reported.
+        labelmap = read_nrrd(os.path.join(self.results, "guidance-label.nrrd")).data
+        known = final.voxels_background + final.voxels_inclusion + final.voxels_obstacle
+        self.assertLessEqual(abs(int(np.count_nonzero(labelmap)) - known), 0.01 * labelmap.size)
+        self.assertTrue(os.path.exists(os.path.join(self.results, "guidance-label_ColorTable.ctbl")))
         snapshots = sorted(os.listdir(os.path.join(self.results, "maps")))
         self.assertEqual(len(snapshots), final.paths_completed, snapshots)
         for path in self.paths.values():

@@ -27,6 +27,7 @@ from ..geometry import ImageGeometry
 from ..image_analysis import ImageAnalyzer
 from ..io.tracked_frames import sweep_roi
 from ..io.map_io import load_map, save_map
+from ..io.volume_export import export_guidance_labelmap
 from ..planner import Planner
 from ..probe import ProbeSetup
 from ..registration import Registrar
@@ -363,6 +364,10 @@ class CalculationNode:
         rospy.loginfo(f"session DONE: coverage {100 * self.map.coverage():.1f} %, {counts['blurred']} blurred "
                       f"and {counts['weak']} weak voxels")
         if self.config.node.results_dir and not self.results_written:
+            # The labelmap first: summary.json's arrival tells a watcher that the session's files are all there.
+            os.makedirs(self.config.node.results_dir, exist_ok=True)
+            labelmap, colours = export_guidance_labelmap(
+                self.map, os.path.join(self.config.node.results_dir, "guidance"))
             json_path, png_path = write_summary(
                 self.config.node.results_dir, coverage_log=self.coverage_log, records=self.session.records,
                 drops=dict(self.drops), counts=counts, phase=self.session.phase.value,
@@ -373,7 +378,7 @@ class CalculationNode:
                                                else int((self.refine_targets & self.map.blurred).sum())),
                        "given_up_voxels": int(self.session.given_up.sum())})
             self.results_written = True
-            rospy.loginfo(f"results written: {json_path}, {png_path}")
+            rospy.loginfo(f"results written: {labelmap} with {colours} (3D Slicer), {json_path}, {png_path}")
 
     # --- output --------------------------------------------------------------------------------
     def _publish_status(self) -> None:

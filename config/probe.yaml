@@ -17,3 +17,4 @@ image:
   kind: linear              # linear | curvilinear
   radius: 0.0               # m, curvilinear only: virtual apex above the face
   fan_angle: 0.0            # rad, curvilinear only
+  data_region: []           # [x, y, width, height] pixels with image data (a PLUS clip rectangle); []: all

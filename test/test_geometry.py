@@ -4,7 +4,7 @@ import pytest
 from freehand_us_guide.geometry import (PROBE_TO_IMAGE_ROTATION, ImageGeometry, invert_pose, make_pose,
                                         matrix_from_quaternion, quaternion_from_matrix, rot_x, rot_z,
                                         upright_probe_pose)
-from freehand_us_guide.probe import Mount
+from freehand_us_guide.probe import Mount, ProbeSetup
 
 
 def test_pixel_to_probe_follows_eq_4_3():
@@ -72,3 +72,17 @@ def test_curvilinear_fan_mask_opens_with_depth(angle):
     widths = mask.sum(axis=1)
     assert widths[0] < widths[-1]
     assert mask[:, geometry.columns // 2].all()
+
+
+def test_data_region_limits_the_pixels_with_data_and_is_validated():
+    geometry = ImageGeometry(rows=10, columns=20, data_region=(2, 3, 5, 4))
+    mask = geometry.fan_mask()
+    assert mask.sum() == 20 and mask[3:7, 2:7].all()
+    curvilinear = ImageGeometry(rows=100, columns=120, spacing_u=5e-4, spacing_v=5e-4, kind="curvilinear",
+                                radius=0.02, fan_angle=1.0)
+    cut = ImageGeometry(**{**curvilinear.__dict__, "data_region": (0, 0, 60, 100)})
+    np.testing.assert_array_equal(cut.fan_mask(), curvilinear.fan_mask() & (np.arange(120) < 60)[None, :])
+    with pytest.raises(ValueError, match="image/data_region/width"):
+        ProbeSetup.from_mapping({"image": {"data_region": [300, 0, 200, 10]}})
+    with pytest.raises(ValueError, match="image/data_region"):
+        ProbeSetup.from_mapping({"image": {"data_region": [0, 0, 10]}})

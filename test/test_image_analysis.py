@@ -149,3 +149,14 @@ def test_a_dark_run_too_far_below_the_echo_is_no_obstacle_but_unobserved():
 def test_obstacle_thickness_limits_are_validated():
     with pytest.raises(ValueError, match="obstacle_max_thickness"):
         AnalysisConfig(obstacle_max_thickness=1e-4).validate()
+
+
+def test_pixels_outside_the_data_region_or_the_given_region_are_unknown():
+    cut = ImageGeometry(data_region=(50, 0, 200, GEOMETRY.rows))
+    states = ImageAnalyzer(cut).analyze(speckle()).states
+    assert (states[:, :50] == voxel_state.UNKNOWN).all() and (states[:, 250:] == voxel_state.UNKNOWN).all()
+    assert (states[:, 60:240] != voxel_state.UNKNOWN).mean() > 0.95
+    region = np.zeros((GEOMETRY.rows, GEOMETRY.columns), dtype=bool)
+    region[100:300, :] = True
+    states = ImageAnalyzer(GEOMETRY, region=region).analyze(speckle()).states
+    assert (states[~region] == voxel_state.UNKNOWN).all() and (states[region] != voxel_state.UNKNOWN).mean() > 0.95

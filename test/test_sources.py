@@ -3,12 +3,14 @@ a recording, the labelled voxel cloud, ASCII guidance texts and the venv import'
 import numpy as np
 import pytest
 
-from freehand_us_guide.geometry import make_pose, rot_x, rot_y
-from freehand_us_guide.ros.conversions import labelled_cloud
-from freehand_us_guide.ros.igtl_bridge import ascii_text
-from freehand_us_guide.ros.params import calculation_config
-from freehand_us_guide.ros.sources import level_rotation
-from freehand_us_guide.ros.venv import import_from_venv
+pytest.importorskip("freehand_us_guide.msg", reason="generated messages: run inside the catkin workspace")
+
+from freehand_us_guide.geometry import make_pose, rot_x, rot_y  # noqa: E402
+from freehand_us_guide.ros.conversions import labelled_cloud  # noqa: E402
+from freehand_us_guide.ros.igtl_bridge import ascii_text  # noqa: E402
+from freehand_us_guide.ros.params import calculation_config  # noqa: E402
+from freehand_us_guide.ros.sources import level_rotation  # noqa: E402
+from freehand_us_guide.ros.venv import import_from_venv  # noqa: E402
 
 
 def test_new_node_parameters_have_defaults_and_ranges():

@@ -98,6 +98,7 @@ class ImageGeometry:
     kind: str = "linear"
     radius: float = 0.0        # m, curvilinear only
     fan_angle: float = 0.0     # rad, full opening angle, curvilinear only
+    data_region: tuple = ()    # (x, y, width, height) pixels that carry image data; (): all
 
     @property
     def width(self) -> float:
@@ -130,14 +131,19 @@ class ImageGeometry:
         return np.stack([u, v], axis=-1)
 
     def fan_mask(self) -> np.ndarray:
-        """Pixels that carry data: all of them for a linear probe, the fan for a curvilinear one."""
-        if self.kind == "linear":
-            return np.ones((self.rows, self.columns), dtype=bool)
-        x = self.column_offsets()[None, :]
-        depth = self.row_depths()[:, None] + self.radius
-        angle = np.arctan2(x, depth)
-        range_ = np.hypot(x, depth)
-        return (np.abs(angle) <= self.fan_angle / 2.0) & (range_ >= self.radius)
+        """Pixels that carry data: all of them for a linear probe, the fan for a curvilinear one,
+        within ``data_region`` (a PLUS clip rectangle, a frame grabber's image area) when given."""
+        mask = np.ones((self.rows, self.columns), dtype=bool)
+        if self.kind != "linear":
+            x = self.column_offsets()[None, :]
+            depth = self.row_depths()[:, None] + self.radius
+            mask = (np.abs(np.arctan2(x, depth)) <= self.fan_angle / 2.0) & (np.hypot(x, depth) >= self.radius)
+        if self.data_region:
+            x, y, width, height = (int(v) for v in self.data_region)
+            inside = np.zeros_like(mask)
+            inside[max(y, 0):y + height, max(x, 0):x + width] = True
+            mask &= inside
+        return mask
 
     def pixel_steps_in_world(self, image_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World position of the top-centre pixel origin and the per-column and per-row steps.

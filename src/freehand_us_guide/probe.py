@@ -47,6 +47,15 @@ def validate_image(image: ImageGeometry) -> None:
     if image.kind == "curvilinear":
         check_range("image/radius", image.radius, 1e-3, 0.5)
         check_range("image/fan_angle", image.fan_angle, 1e-2, np.pi)
+    if image.data_region:
+        if len(image.data_region) != 4:
+            raise ValueError(f"parameter 'image/data_region' = {list(image.data_region)!r} must be "
+                             "[x, y, width, height] in pixels, or [] for the whole image")
+        x, y, width, height = image.data_region
+        check_range("image/data_region/x", x, 0, image.columns - 1)
+        check_range("image/data_region/y", y, 0, image.rows - 1)
+        check_range("image/data_region/width", width, 1, image.columns - x)
+        check_range("image/data_region/height", height, 1, image.rows - y)
 
 
 @dataclass(frozen=True)

@@ -119,7 +119,10 @@ def plus_tracked_frames(sequence_path, config_path=None, reference: str | None =
     stamps = sequence.timestamps
     if stamps is None or not np.all(np.isfinite(stamps)) or np.any(np.diff(stamps) <= 0):
         stamps = np.arange(count, dtype=float) / 10.0    # no usable timestamps: 10 Hz
-    geometry = ImageGeometry(rows=rows, columns=columns, spacing_u=float(s_u), spacing_v=float(s_v))
+    origin, size = config.reconstruction.clip_origin, config.reconstruction.clip_size
+    clipped = size[0] > 0 and size[1] > 0 and tuple(origin) + tuple(size) != (0, 0, columns, rows)
+    geometry = ImageGeometry(rows=rows, columns=columns, spacing_u=float(s_u), spacing_v=float(s_v),
+                             data_region=tuple(int(v) for v in (*origin, *size)) if clipped else ())
     return TrackedFrames(images=images, poses=poses, stamps=np.asarray(stamps, dtype=float), valid=valid,
                          geometry=geometry, skew=skew,
                          reference_frame=reference or config.reference_frame)

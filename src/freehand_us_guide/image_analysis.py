@@ -192,9 +192,10 @@ class ImageAnalyzer:
         floor = float(np.searchsorted(cumulative, 0.01))
         bright = max(float(np.searchsorted(cumulative, 0.99)), floor + 1.0)
         median = float(np.searchsorted(cumulative, 0.5))
-        if floor < 0.5 * median:
-            # Shadows and padding-dark pixels in view: the tissue level is the median of the rest.
-            signal = int(floor + 0.03 * (bright - floor))
+        if floor <= 0.5 * median:
+            # Shadows, padding or uncoupled (black) columns in view: the tissue level is the median
+            # of the pixels above them.
+            signal = int(floor + 0.03 * (bright - floor)) + 1
             tail = np.cumsum(histogram[signal:])
             tissue = float(signal + np.searchsorted(tail, 0.5 * tail[-1]))
         else:

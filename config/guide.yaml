@@ -9,10 +9,11 @@ analysis:                    # B-mode classification (thesis §4.2, §5.1.5; doc
   # level (1), contrasts multiples of its tissue level: no absolute grey level, any scanner's gain.
   analysis_spacing: 0.00015  # m, frames are averaged down to about this pixel size first
   signal_window: 0.00135     # m, box of the local mean
-  signal_level: 0.15         # of the way from floor to tissue level; below: no signal (weak, or unknown below the last echo)
+  signal_level: 0.22         # of the way from floor to tissue level; below: no signal (weak, or unknown below the last echo)
   shadow_level: 0.25         # a shadow stays at most this dark (floor to tissue level) ...
   shadow_length: 0.004       # m ... for at least this long
   shadow_rest: 0.5           # and the rest of the column stays under this (a cyst's tissue below does not)
+  shadow_echoes: 0.15        # but for this share of its rows (reverberation ghosts, side lobes)
   obstacle_level: 0.4        # a ridge this bright (floor to bright level) above a shadow is an obstacle
   obstacle_min_thickness: 0.0004
   obstacle_max_thickness: 0.006   # m, the bright echo may ring down this long before its shadow

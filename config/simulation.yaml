@@ -18,7 +18,8 @@ renderer:                      # freehand_us_guide.simulation.RendererConfig
   speckle_lateral: 4.0e-4      # m, scatterer correlation length along map x, y
   speckle_axial: 2.0e-4        # m, along map z
   # Realism, measured on a real recording (docs/simulation.md, "Realism against real frames").
-  noise_floor: 0.0             # dB above grey 0 (nominal gain) of the receiver noise entering after the TGC
+  noise_floor: -1.0            # dB above grey 0 (nominal gain) of the receiver noise after the TGC: the real
+                               # frames' shadow-to-tissue ratio at the thesis's agar grey (docs/simulation.md)
   thermal_noise_depth: 0.075   # m, depth where the TGC-amplified thermal noise reaches noise_floor
   noise_averaging: 32          # noise looks averaged per sample (persistence, filtering): spread of the floor
   face_reflection: -40.0       # dB, intensity the probe face reflects back: reverberation ghosts

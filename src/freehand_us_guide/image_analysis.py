@@ -40,10 +40,11 @@ from .validation import check_range
 class AnalysisConfig:
     analysis_spacing: float = 1.5e-4       # m, frames are averaged down to about this pixel size
     signal_window: float = 1.35e-3         # m, box for the local mean (statistics, signal, shadow)
-    signal_level: float = 0.15             # signal: local mean above floor + this × (tissue − floor)
+    signal_level: float = 0.22             # signal: local mean above floor + this × (tissue − floor)
     shadow_level: float = 0.25             # shadow: local mean at most floor + this × (tissue − floor)
     shadow_length: float = 0.004           # m, a shadow's first dark run is at least this long
     shadow_rest: float = 0.5               # and the rest of the column under floor + this × (tissue − floor)
+    shadow_echoes: float = 0.15            # but for this share of its rows (reverberation, side lobes)
     obstacle_level: float = 0.4            # ridge crest at least floor + this × (bright − floor)
     obstacle_min_thickness: float = 4.0e-4  # m, the shadow starts at least this far below the crest
     obstacle_max_thickness: float = 0.006   # m, and at most this far (the echo's ring-down)
@@ -65,6 +66,7 @@ class AnalysisConfig:
         check_range("shadow_level", self.shadow_level, self.signal_level, 0.5)
         check_range("shadow_length", self.shadow_length, 1e-4, 0.1)
         check_range("shadow_rest", self.shadow_rest, self.shadow_level, 1.0)
+        check_range("shadow_echoes", self.shadow_echoes, 0.0, 0.5)
         check_range("obstacle_level", self.obstacle_level, 0.0, 1.0)
         check_range("obstacle_min_thickness", self.obstacle_min_thickness, 0.0, 0.02)
         check_range("obstacle_max_thickness", self.obstacle_max_thickness, self.obstacle_min_thickness, 0.05)
@@ -183,8 +185,10 @@ class ImageAnalyzer:
         return float(image[self._valid_full].mean()) >= self.config.contact_min_mean
 
     def levels(self, local_mean: np.ndarray) -> FrameLevels:
-        """Noise floor, bright level and tissue level of a frame's local mean (uint8)."""
-        histogram = np.bincount(local_mean[self._valid], minlength=256).astype(np.float64)
+        """Noise floor, bright level and tissue level of a frame's local mean (uint8), over the
+        region's columns that return anything: a black column is an element without contact."""
+        coupled = self._valid & (local_mean.max(axis=0) > 0)[None, :]
+        histogram = np.bincount(local_mean[coupled], minlength=256).astype(np.float64)
         total = histogram.sum()
         if total == 0:
             return FrameLevels(0.0, 255.0, 255.0)
@@ -201,7 +205,7 @@ class ImageAnalyzer:
         else:
             # One population: tissue, or a shadow's noise filling most of the frame (a probe along
             # a rib). Right under the skin no obstacle has cast a shadow yet.
-            near = local_mean[self._near_field]
+            near = local_mean[self._near_field & coupled]
             tissue = max(median, float(np.median(near))) if near.size else median
         return FrameLevels(floor, bright, max(tissue, 1.0))
 
@@ -215,7 +219,7 @@ class ImageAnalyzer:
         shadow = np.zeros(small.shape, dtype=np.bool_)
         _column_rule(crest, local_mean, self._top, self._bottom, levels.of_bright(cfg.obstacle_level),
                      levels.of_tissue(cfg.shadow_level), levels.of_tissue(cfg.shadow_rest),
-                     levels.of_tissue(cfg.signal_level), self._run, self._first,
+                     levels.of_tissue(cfg.signal_level), cfg.shadow_echoes, self._run, self._first,
                      self._last, self._max_crest, obstacle, shadow)
         if self._ridge_width.shape[1] > 1:
             # Speckle grains are narrow; a reflector's crest extends across neighbouring beams.
@@ -261,54 +265,77 @@ class ImageAnalyzer:
 
 
 @numba.njit(cache=True, nogil=True)
-def _column_rule(crest, local_mean, top, bottom, ridge_level, shadow_level, rest_level, signal_level, run, first, last,
-                 max_crest, obstacle, shadow):
+def _column_rule(crest, local_mean, top, bottom, ridge_level, shadow_level, rest_level, signal_level, echoes,
+                 run, first, last, max_crest, obstacle, shadow):
     """Fig. 4-5 per column, and the signal-lost rule; writes the obstacle and shadow masks.
 
-    The shadow starts at the first row r from which the next ``run`` rows have a mean local mean
-    below ``shadow_level`` and all rows down to the region's bottom one below
-    ``rest_level`` (nothing comes back: not a cyst with tissue below), with a crest of at
-    least ``ridge_level`` between ``last`` and ``first`` rows above r. The obstacle runs from that
-    crest (its deepest row within 15 % of its maximum) down to r. Without such a shadow,
-    everything below the column's last row with a local
-    mean above ``signal_level`` is shadow.
+    Below a row without signal from which at most a share ``echoes`` of the rows down to the
+    region's bottom reach ``rest_level`` and no crest there reaches half the brightest crest above
+    (nor ``signal_level``), the beam's energy is gone: reverberation ghosts, side lobes and a
+    noise floor rising with depth may remain, but they are fainter than the echo that cast them
+    (a cyst has tissue below it, the water of a tank its bright bottom). The column is shadow
+    from there, and in any case below its last row with signal. A shadow may also start
+    higher, at the first row from which the next ``run`` rows have a mean local mean below
+    ``shadow_level`` and the rest is as dark.
+    Where a crest of at least ``ridge_level`` lies between ``last`` and ``first`` rows above the
+    shadow's start, the obstacle runs from that crest (its deepest row within 15 % of its
+    maximum) down to the shadow.
     """
     rows, columns = crest.shape
     suffix = np.zeros(rows + 1)
+    returns = np.zeros(rows + 1)     # rows from r down whose local mean reaches rest_level
+    below = np.zeros(rows + 1)       # brightest crest from r down
     for c in range(columns):
         t, b = top[c], bottom[c]
         if b < t:
             continue
-        suffix[b + 1] = 0.0
+        suffix[b + 1] = returns[b + 1] = below[b + 1] = 0.0
         for r in range(b, t - 1, -1):
             suffix[r] = suffix[r + 1] + local_mean[r, c]
-        found = -1
-        for r in range(t + first, b - run + 2):
-            if suffix[r] - suffix[r + run] >= shadow_level * run or suffix[r] >= rest_level * (b + 1 - r):
-                continue
-            if crest[r, c] >= ridge_level:
-                continue
-            # The crest: the brightest row of the echo above the shadow (the surface); of rows
-            # within 15 % of it, the deepest, so a saturated layer above the ridge is not taken.
-            peak = -1.0
-            for k in range(max(t, r - last), r - first + 1):
-                peak = max(peak, crest[k, c])
-            if peak < ridge_level:
-                continue
-            start = r - first
-            while crest[start, c] < 0.85 * peak:
-                start -= 1
-            if start - t > max_crest:
-                continue
-            for k in range(start, r):
-                obstacle[k, c] = True
-            found = r
-            break
-        if found < 0:
-            found = b + 1
-            for r in range(b, t - 1, -1):
-                if local_mean[r, c] >= signal_level:
+            returns[r] = returns[r + 1] + (local_mean[r, c] >= rest_level)
+            below[r] = max(below[r + 1], crest[r, c])
+        lost = b + 1                 # below the column's last row with signal nothing came back
+        while lost > t and local_mean[lost - 1, c] < signal_level:
+            lost -= 1
+        above = 0.0                  # brightest crest above r
+        for r in range(t, b - run + 2):
+            if local_mean[r, c] < signal_level and returns[r] <= echoes * (b + 1 - r) \
+                    and below[r] < max(0.5 * above, signal_level):
+                lost = min(lost, r)
+                break
+            above = max(above, crest[r, c])
+        found = lost
+        crest_row = -1
+        if b + 1 - lost >= run:      # a short dark tail at the bottom casts no obstacle
+            crest_row = _crest_above(crest, c, t, lost, ridge_level, first, last, max_crest)
+        for r in range(t + first, min(lost, b - run + 2)):
+            if suffix[r] - suffix[r + run] < shadow_level * run and returns[r] <= echoes * (b + 1 - r) \
+                    and crest[r, c] < ridge_level:
+                row = _crest_above(crest, c, t, r, ridge_level, first, last, max_crest)
+                if row >= 0:
+                    found, crest_row = r, row
                     break
-                found = r
+        if crest_row >= 0:
+            for k in range(crest_row, found):
+                obstacle[k, c] = True
         for r in range(found, b + 1):
             shadow[r, c] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _crest_above(crest, c, top, row, ridge_level, first, last, max_crest):
+    """The crest of an obstacle whose shadow starts at ``row``: the brightest row of the echo
+    between ``last`` and ``first`` rows above (the surface); of rows within 15 % of it the
+    deepest, so a saturated layer above the ridge is not taken. −1 when none reaches
+    ``ridge_level`` or it lies deeper than ``max_crest`` below the top."""
+    if row - first < top:
+        return -1
+    peak = -1.0
+    for k in range(max(top, row - last), row - first + 1):
+        peak = max(peak, crest[k, c])
+    if peak < ridge_level:
+        return -1
+    start = row - first
+    while crest[start, c] < 0.85 * peak:
+        start -= 1
+    return start if start - top <= max_crest else -1

@@ -65,3 +65,13 @@ def test_scan_path_round_trip():
     back = conversions.msg_to_scan_path(message)
     assert back.id == 7 and back.kind == PathKind.FAN and back.description == "fan sweep"
     np.testing.assert_allclose(back.poses, poses, atol=1e-12)
+
+
+def test_diagnostics_carry_the_counters_and_the_address():
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    array = conversions.diagnostics("tcp_stream: 127.0.0.1:5000", DiagnosticStatus.WARN, "0 sender(s) connected",
+                                    {"frames_published": 3, "dropped_truncated": 2}, None)
+    status = array.status[0]
+    assert status.hardware_id == "127.0.0.1:5000" and status.level == DiagnosticStatus.WARN
+    assert [(v.key, v.value) for v in status.values] == [("frames_published", "3"), ("dropped_truncated", "2")]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, Quaternion, Transform, TransformStamped, Vector3
 from sensor_msgs.msg import Image, PointCloud2, PointField
 from std_msgs.msg import Header
@@ -149,3 +150,13 @@ def msg_to_scan_path(message: ScanPathMsg) -> ScanPath:
                     poses=np.array([pose_to_matrix(p) for p in message.poses]).reshape(-1, 4, 4),
                     anchor=pose_to_matrix(message.anchor), expected_gain=message.expected_gain,
                     description=message.description)
+
+
+def diagnostics(name: str, level: int, message: str, values: dict, stamp) -> DiagnosticArray:
+    """One device's state for /diagnostics: its counters as key-value pairs (hardware id = the
+    part of ``name`` after ': ', the address)."""
+    status = DiagnosticStatus(name=name, hardware_id=name.split(": ", 1)[-1], level=level, message=message,
+                              values=[KeyValue(key, str(value)) for key, value in values.items()])
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = stamp
+    return array

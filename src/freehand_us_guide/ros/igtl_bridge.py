@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 import rospy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import Image, PointCloud2
 
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
@@ -36,7 +36,7 @@ from ..geometry import ImageGeometry, invert_pose
 from ..io.igtl_stream import Closed, StreamError, read_message
 from ..io.plus import read_plus_config
 from ..io.tracked_frames import affine_image_pose
-from .conversions import array_to_image, pose_to_matrix
+from .conversions import array_to_image, diagnostics, pose_to_matrix
 from .params import read_probe_setup
 from .sources import PoseSink, announce_geometry, fatal, param, pose_param
 from .venv import import_from_venv
@@ -326,20 +326,17 @@ class IgtlBridge:
 
     # --- diagnostics ---------------------------------------------------------------------------
     def _publish_diagnostics(self, _event=None) -> None:
-        status = DiagnosticStatus(name=f"igtl_bridge: {self.host}:{self.port}", hardware_id=f"{self.host}:{self.port}")
         if self.connected:
-            status.level, status.message = DiagnosticStatus.OK, "connected"
+            level, message = DiagnosticStatus.OK, "connected"
         else:
-            status.level, status.message = DiagnosticStatus.ERROR, f"not connected: {self.last_error}"
+            level, message = DiagnosticStatus.ERROR, f"not connected: {self.last_error}"
         values = {"connections": self.connections, "images_published": self.images_published,
                   "poses_published": self.poses_published, "maps_sent": self.maps_sent}
         values.update({f"received_{kind}": count for kind, count in self.received.items()})
         values.update({f"dropped_{reason}": count for reason, count in self.drops.items()})
-        status.values = [KeyValue(key, str(value)) for key, value in values.items()]
-        status.values.append(KeyValue("last_error", self.last_error))
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = rospy.Time.now()
-        self.diag_pub.publish(array)
+        values["last_error"] = self.last_error
+        self.diag_pub.publish(diagnostics(f"igtl_bridge: {self.host}:{self.port}", level, message, values,
+                                          rospy.Time.now()))
 
 
 def main() -> None:

@@ -15,12 +15,12 @@ import socket
 import threading
 
 import rospy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import Image
 
 from ..geometry import ImageGeometry
 from ..io.tcp_frames import HEADER_SIZE, FrameError, decode_header, decode_pixels
-from .conversions import array_to_image
+from .conversions import array_to_image, diagnostics
 from .params import read_probe_setup
 from .sources import announce_geometry, param
 
@@ -147,17 +147,13 @@ class TcpStream:
             self.frames_published += 1
 
     def _publish_diagnostics(self, _event=None) -> None:
-        status = DiagnosticStatus(name=f"tcp_stream: {self.host}:{self.port}", hardware_id=f"{self.host}:{self.port}")
-        status.level = DiagnosticStatus.OK if self.senders else DiagnosticStatus.WARN
-        status.message = f"{self.senders} sender(s) connected"
+        level = DiagnosticStatus.OK if self.senders else DiagnosticStatus.WARN
         values = {"connections": self.connections, "frames_published": self.frames_published,
                   "frames_skipped_by_sender": self.frames_skipped}
         values.update({f"dropped_{reason}": count for reason, count in self.drops.items()})
-        status.values = [KeyValue(key, str(value)) for key, value in values.items()]
-        status.values.append(KeyValue("last_error", self.last_error))
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = rospy.Time.now()
-        self.diag_pub.publish(array)
+        values["last_error"] = self.last_error
+        self.diag_pub.publish(diagnostics(f"tcp_stream: {self.host}:{self.port}", level,
+                                          f"{self.senders} sender(s) connected", values, rospy.Time.now()))
 
 
 def main() -> None:

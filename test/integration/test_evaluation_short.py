@@ -84,9 +84,11 @@ def test_the_reachable_set_holds_every_covered_voxel(evaluation):
     assert len(snapshots) == record["metrics"]["actions"]
     for snapshot in snapshots:
         known = snapshot.state != voxel_state.UNKNOWN
-        # A fan tilted 60° reaches the RoI floor after ~120 mm, where half a 5° sampling step is
-        # ~5 mm: a few floor voxels can fall in a gap of the sampled set. The analysis without the
-        # signal-lost rule knew 63 of the 136 (46 %).
+        # Measured: the analysis of docs/image_analysis.md knew 0 of the 136 in every snapshot
+        # (commit 64d2dc2 plus the -1 dB receiver noise); one CI run of the earlier analysis knew
+        # 3 while its other runs knew 0, so the frames that arrive (timing under load) decide a
+        # few voxels, and 5 % is kept for that. With the renderer's noise at 0 dB this analysis
+        # knew 62 of the 136; the analysis without the signal-lost rule knew 63 (46 %).
         assert (known & beyond_reach).sum() <= 0.05 * beyond_reach.sum(), \
             f"{(known & beyond_reach).sum()} of {beyond_reach.sum()} unreachable tissue voxels known"
         assert not (known & far_beyond_reach).any(), f"{(known & far_beyond_reach).sum()} known two voxels out"

@@ -1,5 +1,6 @@
 """The `analyze` tool on small synthetic recordings (no ROS; the bag cases need rosbag and the
 generated messages and are skipped without them) and on the real spine recording when present."""
+import dataclasses
 import json
 import pathlib
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from freehand_us_guide import analyze_cli
+from freehand_us_guide.image_analysis import AnalysisConfig
 from freehand_us_guide.io.metaimage import MetaImage, read_metaimage, write_metaimage
 
 ROWS, COLUMNS = 120, 100
@@ -61,7 +63,7 @@ def check_summary(out: pathlib.Path, frames: int, analysed: int) -> dict:
     assert summary["frames_per_second"] > 0
     assert set(summary["geometry"]) >= {"rows", "columns", "spacing_u", "spacing_v", "kind"}
     assert len(summary["region"]["bbox_xywh"]) == 4
-    assert "inclusion_threshold" in summary["config"] or summary["config"]
+    assert set(summary["config"]) == {field.name for field in dataclasses.fields(AnalysisConfig)}
     return summary
 
 

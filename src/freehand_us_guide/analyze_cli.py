@@ -32,7 +32,7 @@ from .geometry import ImageGeometry
 from .image_analysis import AnalysisConfig, ImageAnalyzer
 from .image_region import detect_region, rectangle_mask
 from .io.metaimage import MetaImage, read_metaimage, write_metaimage
-from .io.plus import reorient_to_mf, read_plus_config, read_plus_sequence
+from .io.plus import plus_sequence, read_plus_config, reorient_to_mf
 
 MM = 1e-3
 EXIT_BAD_INPUT = 2
@@ -214,7 +214,7 @@ def _read_plus(args) -> Source:
     if meta.data.size == 0:
         raise BadInput(f"{path}: empty sequence (DimSize {meta.fields.get('DimSize')})")
     try:
-        sequence = read_plus_sequence(path)
+        sequence = plus_sequence(meta, path)
     except ValueError as error:
         raise BadInput(str(error)) from None
     dims = tuple(int(d) for d in meta.fields["DimSize"].split())

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..reconstruction import HoleFillingElement, ReconstructionConfig
-from .metaimage import read_metaimage
+from .metaimage import MetaImage, read_metaimage
 
 MM = 1e-3
 IMAGE_FRAME = "Image"  # PLUS's name of the pixel frame
@@ -75,7 +75,11 @@ def reorient_to_mf(images: np.ndarray, orientation: str) -> np.ndarray:
 
 def read_plus_sequence(path) -> TrackedSequence:
     """Frames (n × rows × columns), per-frame transforms, their statuses and timestamps."""
-    meta = read_metaimage(path)
+    return plus_sequence(read_metaimage(path), path)
+
+
+def plus_sequence(meta: MetaImage, path="sequence") -> TrackedSequence:
+    """The tracked sequence of a MetaImage already read (``path`` names it in errors)."""
     data = meta.data
     if data.ndim == 4 and data.shape[1] == 1:
         data = data[:, 0]

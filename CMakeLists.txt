@@ -16,7 +16,7 @@ find_package(Eigen3 REQUIRED)
 catkin_python_setup()
 
 add_message_files(FILES GuideStatus.msg ScanPath.msg)
-add_service_files(FILES EstimateScanPlane.srv)
+add_service_files(FILES ConfirmPath.srv EstimateScanPlane.srv)
 generate_messages(DEPENDENCIES geometry_msgs std_msgs)
 
 catkin_package(

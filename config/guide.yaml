@@ -57,15 +57,20 @@ session:
     angle_tolerance: 0.14     # rad (8°)
     required_fraction: 0.8
 node:
-  tf_timeout: 0.3            # s to wait for the pose at an image's stamp before dropping it
+  tf_timeout: 0.3            # s an image waits for its pose (after it came and after its stamp) before it is dropped
+  max_tf_gap: 0.5            # s: no pose is interpolated across a longer tracking outage (tf_gap)
+  max_future: 0.5            # s an image or a transform may be stamped ahead of the clock (future_stamp)
   queue_size: 2000           # images waiting for registration; beyond this the oldest are dropped
+  queue_bytes: 268435456     # bytes of images waiting, at most (256 MiB)
   max_pose_distance: 0.1     # m; a probe farther than this from the region is rejected
   status_rate: 2.0           # Hz
   marker_rate: 2.0           # Hz, at most 5
   blurred_queries: 5000      # blurred voxels sent to the scan-plane estimator (evenly sampled beyond)
   estimator_timeout: 2.0     # s to wait for the estimate_scan_plane service
   map_dir: ""                # voxel map snapshot after each path ("": results_dir/maps when results_dir is set)
-  resume_map: ""             # start from a snapshot (.npz) instead of an empty map
+  session_dir: ""            # state and recording of this session (guide.launch: a new folder under sessions:=)
+  resume: ""                 # session folder to continue (guide.launch resume:=<folder>; ""/false: fresh)
+  save_period: 5.0           # s between saves of the session state (and after every path)
   time_offset: 0.0           # s: the pose is looked up at image stamp + time_offset (image latency: negative)
   roi_auto: false            # guide.launch roi:=auto: the region of interest is the box around the first frames
   roi_auto_frames: 300       # frames that decide it (or fewer when no image came for roi_auto_idle)

@@ -14,6 +14,10 @@ uint32 paths_completed
 string[] drop_reasons           # why inputs were rejected ...
 uint32[] drop_counts            # ... and how many of each
 float64 last_planning_time      # seconds spent on the last next-path decision
+float64 latency_median          # s from an image's stamp to its registration, median of the last 1000
+float64 latency_p99             # s, 99th percentile of the same
 uint32 current_path_id
 float64 current_path_progress   # fraction of the current path's poses reached, in [0, 1]
 string next_action              # the current suggestion in words
+string session_dir              # where the session's state and recording are kept
+string resumed_from             # state file this run continued from; empty for a fresh session

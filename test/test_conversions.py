@@ -28,7 +28,7 @@ def test_transform_with_nan_or_zero_quaternion_is_rejected_by_reason():
     transform.translation.x = float("nan")
     with pytest.raises(conversions.InvalidInput) as error:
         conversions.transform_to_matrix(transform)
-    assert error.value.reason == "bad_pose"
+    assert error.value.reason == "bad_transform"
     transform.translation.x, transform.rotation.w = 0.0, 0.0
     with pytest.raises(conversions.InvalidInput):
         conversions.transform_to_matrix(transform)

@@ -9,10 +9,10 @@ import rostest
 import tf2_ros
 from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import Image
-from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
 from freehand_us_guide.msg import GuideStatus
+from freehand_us_guide.srv import ConfirmPath
 
 ROWS, COLUMNS = 459, 394
 
@@ -99,10 +99,10 @@ class BadInputTest(unittest.TestCase):
         self.images.publish(image(stamp))
         rospy.sleep(0.2)
         # No tf ever arrives for this stamp (newer than any transform): dropped after tf_timeout.
-        self.images.publish(image(rospy.Time.now() + rospy.Duration(0.5)))
+        self.images.publish(image(rospy.Time.now() + rospy.Duration(0.3)))
 
         expected = {"bad_encoding": 1, "bad_size": 1, "empty_image": 1, "bad_frame": 1, "no_contact": 1,
-                    "out_of_order": 1, "bad_pose": 1, "pose_outside": 1, "no_tf": 1}
+                    "out_of_order": 1, "bad_transform": 1, "pose_outside": 1, "no_tf": 1}
         ok = self.wait_for(lambda s: all(dict(zip(s.drop_reasons, s.drop_counts)).get(k, 0) >= v
                                          for k, v in expected.items()), 15.0)
         self.assertTrue(ok, f"drop counters {self.drops()}")
@@ -112,9 +112,15 @@ class BadInputTest(unittest.TestCase):
         # Still alive and still registering.
         self.publish_pose_and_image()
         self.assertTrue(self.wait_for(lambda s: s.images_registered == 2), "node stopped registering")
-        answer = rospy.ServiceProxy("/guide/confirm_path", Trigger)()
+        answer = rospy.ServiceProxy("/guide/confirm_path", ConfirmPath)(
+            path_id=self.statuses[-1].current_path_id)
         self.assertTrue(answer.success, answer.message)
         self.assertTrue(self.wait_for(lambda s: s.paths_completed == 1 and s.paths_suggested >= 1))
+        again = rospy.ServiceProxy("/guide/confirm_path", ConfirmPath)(path_id=0)   # the same press again
+        self.assertFalse(again.success, again.message)
+        self.assertIn("already completed", again.message)
+        self.assertTrue(self.wait_for(lambda s: s.paths_completed == 1
+                                      and dict(zip(s.drop_reasons, s.drop_counts))["stale_confirm"] == 1))
 
 
 if __name__ == "__main__":

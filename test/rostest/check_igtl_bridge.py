@@ -16,7 +16,6 @@ import numpy as np
 import rospy
 import rostest
 from diagnostic_msgs.msg import DiagnosticArray
-from std_srvs.srv import Trigger
 
 from freehand_us_guide.io.map_io import load_map
 from freehand_us_guide.io.plus import frame_transforms, read_plus_config, read_plus_sequence
@@ -24,6 +23,7 @@ from freehand_us_guide.io.tracked_frames import sweep_roi
 from freehand_us_guide.msg import GuideStatus, ScanPath
 from freehand_us_guide.ros.conversions import pose_to_matrix
 from freehand_us_guide.ros.venv import import_from_venv
+from freehand_us_guide.srv import ConfirmPath
 
 import spine_common
 
@@ -101,7 +101,7 @@ class IgtlBridgeTest(unittest.TestCase):
             self.assertEqual(sum(drops.values()), 0, f"{ns}: drops {drops}")
         maps = {}
         for ns in NAMESPACES:
-            response = rospy.ServiceProxy(f"/{ns}/guide/confirm_path", Trigger)()
+            response = rospy.ServiceProxy(f"/{ns}/guide/confirm_path", ConfirmPath)(path_id=0)
             self.assertTrue(response.success, f"{ns}: {response.message}")
         for ns in NAMESPACES:
             path = self.maps[ns] / "map_after_path_000.npz"

@@ -9,10 +9,10 @@ import unittest
 import numpy as np
 import rospy
 import rostest
-from std_srvs.srv import Trigger
 
 from freehand_us_guide.io.map_io import load_map
 from freehand_us_guide.msg import GuideStatus, ScanPath
+from freehand_us_guide.srv import ConfirmPath
 
 
 class ReplayLaunchTest(unittest.TestCase):
@@ -43,7 +43,7 @@ class ReplayLaunchTest(unittest.TestCase):
         self.assertEqual(self.status.images_registered, frames, f"drops {drops}")
         self.assertEqual(sum(drops.values()), 0, f"drops {drops}")
         self.assertTrue(self.wait(lambda: 0 in self.paths, 10.0), "no initial path")
-        response = rospy.ServiceProxy("/guide/confirm_path", Trigger)()
+        response = rospy.ServiceProxy("/guide/confirm_path", ConfirmPath)(path_id=0)
         self.assertTrue(response.success, response.message)
         self.assertTrue(self.wait(lambda: 1 in self.paths, 120.0), "no path after the initial one")
         voxel_map = load_map(self.results / "maps" / "map_after_path_000.npz")

@@ -8,6 +8,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import os
+import threading
 import time
 
 import numpy as np
@@ -15,12 +16,11 @@ import rospy
 import tf2_ros
 from geometry_msgs.msg import Point
 from sensor_msgs.msg import Image, PointCloud2
-from std_srvs.srv import Trigger, TriggerResponse
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import MarkerArray
 
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
-from freehand_us_guide.srv import EstimateScanPlane, EstimateScanPlaneRequest
+from freehand_us_guide.srv import ConfirmPath, ConfirmPathResponse, EstimateScanPlane, EstimateScanPlaneRequest
 
 from .. import refine
 from ..geometry import ImageGeometry
@@ -36,11 +36,45 @@ from ..summary import write_summary
 from ..voxel_map import VoxelMap
 from . import markers
 from .conversions import (InvalidInput, image_to_array, labelled_cloud, pose_to_matrix, points_to_cloud,
-                          scan_path_to_msg, transform_to_matrix)
+                          scan_path_to_msg)
 from .params import calculation_config, read_config, read_probe_setup
+from .tracking import TrackedTransforms
 
-DROP_REASONS = ("bad_encoding", "bad_size", "empty_image", "bad_frame", "out_of_order", "no_tf",
-                "bad_pose", "pose_outside", "no_contact", "queue_full")
+DROP_REASONS = ("bad_encoding", "bad_size", "empty_image", "bad_frame", "bad_stamp", "future_stamp", "out_of_order",
+                "no_tf", "tf_gap", "bad_transform", "stale_transform", "pose_outside", "no_contact", "queue_full",
+                "stale_confirm")
+TF_CACHE = 120.0          # s of transforms kept: images may queue behind a plan
+LATENCY_WINDOW = 1000     # registrations the status's latency figures are taken over
+COVERAGE_LOG_PERIOD = 0.1  # s of image time between coverage log entries (a long session's log stays small)
+
+
+@dataclasses.dataclass
+class QueuedImage:
+    message: Image
+    arrival: float            # time.monotonic() when it came
+
+
+class PendingConfirm:
+    """A confirm_path call, answered by the main loop (which owns the session) or abandoned."""
+
+    def __init__(self, path_id: int):
+        self.path_id = path_id
+        self.answered = threading.Event()
+        self.lock = threading.Lock()
+        self.abandoned = False
+        self.response = ConfirmPathResponse()
+
+    def answer(self, success: bool, message: str, current: int) -> None:
+        with self.lock:
+            if not self.abandoned:
+                self.response = ConfirmPathResponse(success=success, message=message, current_path_id=current)
+                self.answered.set()
+
+    def abandon(self) -> bool:
+        """True when the main loop had not taken it yet (so it never will)."""
+        with self.lock:
+            self.abandoned = not self.answered.is_set()
+            return self.abandoned
 
 
 class CalculationNode:
@@ -59,19 +93,21 @@ class CalculationNode:
         if not self.config.node.roi_auto or self.config.node.resume_map:
             self._build_core(self._initial_map(), self.probe.image, self.config.planner)
         self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
-        self.images: collections.deque = collections.deque()
-        self.confirm_requests = 0
+        self.images: collections.deque[QueuedImage] = collections.deque()
+        self.queued_bytes = 0
+        self.queue_lock = threading.Lock()
+        self.confirms: collections.deque[PendingConfirm] = collections.deque()
         self.images_registered = 0
         self.last_stamp = rospy.Time(0)
         self.last_pose: np.ndarray | None = None
         self.coverage_log: list[tuple[float, float]] = []
+        self.latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self.results_written = False
         self.before_refine: dict[str, int] | None = None   # blurred and weak voxels when that phase began
         self.refine_targets: np.ndarray | None = None
 
-        # Transforms are validated before they reach the buffer, so a bad pose is counted by reason
-        # (tf2 itself would only log and discard it).
-        self.tf = tf2_ros.Buffer(cache_time=rospy.Duration(120.0))   # images may queue behind a plan
+        node = self.config.node
+        self.tracking = TrackedTransforms(TF_CACHE, node.max_future, node.max_tf_gap)
         rospy.Subscriber("/tf", TFMessage, self._on_tf, callback_args=False, queue_size=200)
         rospy.Subscriber("/tf_static", TFMessage, self._on_tf, callback_args=True, queue_size=200)
         self.status_pub = rospy.Publisher("guide/status", GuideStatus, queue_size=5)
@@ -79,7 +115,7 @@ class CalculationNode:
         self.marker_pub = rospy.Publisher("guide/markers", MarkerArray, queue_size=2)
         self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
         self.voxel_map_pub = rospy.Publisher("guide/voxel_map", PointCloud2, queue_size=1)
-        rospy.Service("guide/confirm_path", Trigger, self._on_confirm)
+        rospy.Service("guide/confirm_path", ConfirmPath, self._on_confirm)
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
 
     def _build_core(self, voxel_map: VoxelMap, geometry: ImageGeometry, planner_config) -> None:
@@ -117,28 +153,66 @@ class CalculationNode:
     def _on_tf(self, message: TFMessage, static: bool) -> None:
         for transform in message.transforms:
             try:
-                transform_to_matrix(transform.transform)
+                self.tracking.add(transform, static)
             except InvalidInput as error:
                 self._drop(error.reason, f"transform {transform.header.frame_id} → {transform.child_frame_id}: {error}")
-                continue
-            if static:
-                self.tf.set_transform_static(transform, "tracker")
-            else:
-                self.tf.set_transform(transform, "tracker")
 
     def _on_image(self, message: Image) -> None:
+        """Queue, bounded in count and in bytes: the oldest images go first, each counted."""
         self.last_arrival = time.monotonic()
-        if len(self.images) >= self.config.node.queue_size:
-            self.images.popleft()
-            self._drop("queue_full", "registration is behind; dropped the oldest image")
-        self.images.append(message)
+        size = len(message.data)
+        if size > self.config.node.queue_bytes:
+            self._drop("bad_size", f"{size} bytes, more than node/queue_bytes {self.config.node.queue_bytes}")
+            return
+        if message.header.stamp.is_zero():
+            self._drop("bad_stamp", "image stamped 0")
+            return
+        ahead = (message.header.stamp - rospy.Time.now()).to_sec()
+        if ahead > self.config.node.max_future:
+            self._drop("future_stamp", f"image stamped {ahead:.3f} s ahead of the clock")
+            return
+        with self.queue_lock:
+            while self.images and (len(self.images) >= self.config.node.queue_size
+                                   or self.queued_bytes + size > self.config.node.queue_bytes):
+                self.queued_bytes -= len(self.images.popleft().message.data)
+                self._drop("queue_full", "registration is behind; dropped the oldest image")
+            self.images.append(QueuedImage(message, self.last_arrival))
+            self.queued_bytes += size
 
-    def _on_confirm(self, _request) -> TriggerResponse:
-        if self.session is None or self.session.current is None:
-            phase = "waiting for the region of interest" if self.session is None else self.session.phase.value
-            return TriggerResponse(success=False, message=f"no path to confirm ({phase})")
-        self.confirm_requests += 1
-        return TriggerResponse(success=True, message=f"path {self.session.current.id} confirmed")
+    def _on_confirm(self, request) -> ConfirmPathResponse:
+        pending = PendingConfirm(request.path_id)
+        self.confirms.append(pending)
+        if pending.answered.wait(timeout=5.0) or not pending.abandon():
+            return pending.response
+        return ConfirmPathResponse(success=False, message="the node is busy (planning); confirm again",
+                                   current_path_id=request.path_id)
+
+    def _answer_confirms(self) -> None:
+        """Complete the current path only for a confirm that names it: a second press, or one that
+        crossed a completion by tracking, is refused with the reason instead of completing the next."""
+        while self.confirms:
+            pending = self.confirms.popleft()
+            if pending.abandoned:
+                continue
+            current = self.session.current if self.session is not None else None
+            if current is not None and pending.path_id == current.id:
+                self._complete("operator")
+                now = self.session.current
+                pending.answer(True, f"path {pending.path_id} confirmed", now.id if now is not None else 0)
+                continue
+            done = {r.id: r.completed_by for r in self.session.records if r.completed_at is not None} \
+                if self.session is not None else {}
+            if pending.path_id in done:
+                reason = f"path {pending.path_id} was already completed ({done[pending.path_id]})"
+            elif current is None:
+                phase = "waiting for the region of interest" if self.session is None else self.session.phase.value
+                reason = f"no path to confirm ({phase})"
+            else:
+                reason = f"path {pending.path_id} is not the suggested path"
+            if current is not None:
+                reason += f"; the suggested path is {current.id}"
+            self._drop("stale_confirm", reason)
+            pending.answer(False, reason, current.id if current is not None else 0)
 
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] += 1
@@ -159,9 +233,7 @@ class CalculationNode:
             if now >= next_pose:
                 self._track_pose()
                 next_pose = now + 0.05
-            if self.confirm_requests:
-                self.confirm_requests = 0
-                self._complete("operator")
+            self._answer_confirms()
             if now >= next_status:
                 self._publish_status()
                 next_status = now + 1.0 / self.config.node.status_rate
@@ -178,8 +250,8 @@ class CalculationNode:
         """Register the oldest queued image if its pose is known; False when there was nothing to do."""
         if not self.images:
             return False
-        message = self.images[0]
-        stamp = message.header.stamp
+        queued = self.images[0]
+        message, stamp = queued.message, queued.message.header.stamp
         try:
             if stamp <= self.last_stamp:
                 raise InvalidInput("out_of_order",
@@ -188,38 +260,50 @@ class CalculationNode:
                 raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
             self._follow_geometry(message)
             image = image_to_array(message, self.geometry.rows, self.geometry.columns)
-            pose = self._pose_at(stamp)
+            pose = self._pose_at(stamp, queued.arrival)
             if pose is None:
                 return False        # wait for tf a little longer
             if not self.analyzer.has_contact(image):
                 raise InvalidInput("no_contact", "image is dark: the probe is not coupled to the skin")
         except InvalidInput as error:
-            self.images.popleft()
+            self._pop_image()
             self._drop(error.reason, str(error))
             return True
-        self.images.popleft()
+        self._pop_image()
+        self._register(image, pose, stamp)
+        return True
+
+    def _pop_image(self) -> None:
+        with self.queue_lock:
+            self.queued_bytes -= len(self.images.popleft().message.data)
+
+    def _register(self, image: np.ndarray, pose: np.ndarray, stamp: rospy.Time) -> None:
         self.last_stamp = stamp
         self.registrar.register(self.analyzer.analyze(image), pose)
         self.images_registered += 1
-        self.coverage_log.append((stamp.to_sec(), self.map.coverage()))
+        self.latencies.append((rospy.Time.now() - stamp).to_sec())
+        t = stamp.to_sec()
+        if not self.coverage_log or t - self.coverage_log[-1][0] >= COVERAGE_LOG_PERIOD:
+            self.coverage_log.append((t, self.map.coverage()))
         if self.session.observe_pose(pose):
             self._complete("tracking")
-        return True
 
-    def _lookup_pose(self, stamp: rospy.Time) -> np.ndarray | None:
-        """Probe pose in map at stamp + node/time_offset; None while it may still arrive."""
+    def _lookup_pose(self, stamp: rospy.Time, arrival: float | None = None) -> np.ndarray | None:
+        """Probe pose in map at stamp + node/time_offset; None while it may still arrive: for at most
+        node/tf_timeout after the image came and after its stamp, so no image holds up the others."""
         when = stamp + self.time_offset
         try:
-            transform = self.tf.lookup_transform(self.frames.map, self.frames.probe, when)
+            return self.tracking.lookup(self.frames.map, self.frames.probe, when)
         except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
-            if (rospy.Time.now() - when).to_sec() < self.config.node.tf_timeout:
+            timeout = self.config.node.tf_timeout
+            waited = time.monotonic() - arrival if arrival is not None else 0.0
+            if (rospy.Time.now() - when).to_sec() < timeout and waited < timeout:
                 return None
             raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {when.to_sec():.3f}: {error}")
-        return transform_to_matrix(transform.transform)
 
-    def _pose_at(self, stamp: rospy.Time) -> np.ndarray | None:
+    def _pose_at(self, stamp: rospy.Time, arrival: float) -> np.ndarray | None:
         """Probe pose in map for an image stamp; None while it may still arrive; InvalidInput when not."""
-        pose = self._lookup_pose(stamp)
+        pose = self._lookup_pose(stamp, arrival)
         if pose is None:
             return None
         lo = self.map.origin
@@ -232,8 +316,7 @@ class CalculationNode:
     def _track_pose(self) -> None:
         """Follow the latest tracked pose, so progress counts also while no image arrives."""
         try:
-            transform = self.tf.lookup_transform(self.frames.map, self.frames.probe, rospy.Time(0))
-            self.last_pose = transform_to_matrix(transform.transform)
+            self.last_pose = self.tracking.latest(self.frames.map, self.frames.probe)
         except (tf2_ros.TransformException, InvalidInput):
             return
         if self.session.observe_pose(self.last_pose):
@@ -273,7 +356,8 @@ class CalculationNode:
         """node/roi_auto: note the pose of each queued image; once roi_auto_frames have one, or no
         image came for roi_auto_idle s, the region of interest is the box around their planes."""
         node, worked = self.config.node, False
-        for message in list(self.images):
+        for queued in list(self.images):
+            message = queued.message
             key = message.header.stamp
             if key in self.roi_poses:
                 continue
@@ -282,7 +366,7 @@ class CalculationNode:
                 self.roi_poses[key] = None
                 continue
             try:
-                pose = self._lookup_pose(key)
+                pose = self._lookup_pose(key, queued.arrival)
             except InvalidInput:
                 self.roi_poses[key] = None
                 continue
@@ -391,7 +475,9 @@ class CalculationNode:
                              paths_suggested=len(self.session.records),
                              paths_completed=sum(r.completed_at is not None for r in self.session.records),
                              drop_reasons=list(self.drops), drop_counts=list(self.drops.values()),
-                             last_planning_time=self.session.last_planning_time)
+                             last_planning_time=self.session.last_planning_time,
+                             latency_median=float(np.median(self.latencies)) if self.latencies else 0.0,
+                             latency_p99=float(np.percentile(self.latencies, 99)) if self.latencies else 0.0)
         status.header.stamp = rospy.Time.now()
         current = self.session.current
         if current is not None:

@@ -36,9 +36,9 @@ def transform_to_matrix(transform: Transform) -> np.ndarray:
     t, q = transform.translation, transform.rotation
     values = np.array([t.x, t.y, t.z, q.x, q.y, q.z, q.w], dtype=float)
     if not np.all(np.isfinite(values)):
-        raise InvalidInput("bad_pose", "transform has NaN or Inf")
+        raise InvalidInput("bad_transform", "transform has NaN or Inf")
     if np.linalg.norm(values[3:]) < 1e-6:
-        raise InvalidInput("bad_pose", "transform has a zero quaternion")
+        raise InvalidInput("bad_transform", "transform has a zero quaternion")
     return make_pose(matrix_from_quaternion(values[3:]), values[:3])
 
 

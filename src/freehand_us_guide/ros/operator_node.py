@@ -11,9 +11,9 @@ import threading
 
 import rospy
 import tf2_ros
-from std_srvs.srv import Trigger
 
 from freehand_us_guide.msg import ScanPath as ScanPathMsg
+from freehand_us_guide.srv import ConfirmPath
 
 from ..config import from_mapping
 from ..geometry import invert_pose, upright_probe_pose
@@ -46,7 +46,7 @@ class OperatorNode:
         self.path_id: int | None = None
         self.finished_since: float | None = None
         self.confirmed: set[int] = set()
-        self.confirm = rospy.ServiceProxy("guide/confirm_path", Trigger)
+        self.confirm = rospy.ServiceProxy("guide/confirm_path", ConfirmPath)
         # The path callback and the timer run in different threads; the operator model is not
         # thread-safe (a new path swapped in mid-query once killed the timer thread).
         self.lock = threading.Lock()
@@ -78,7 +78,7 @@ class OperatorNode:
         if t - self.finished_since >= self.confirm_delay:
             self.confirmed.add(self.path_id)
             try:
-                answer = self.confirm()
+                answer = self.confirm(path_id=self.path_id)
                 rospy.loginfo(f"operator: confirmed path {self.path_id}: {answer.message}")
             except rospy.ServiceException as error:
                 rospy.logwarn(f"operator: could not confirm path {self.path_id}: {error}")

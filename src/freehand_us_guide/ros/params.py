@@ -17,8 +17,11 @@ from ..voxel_map import RoiConfig
 
 @dataclass(frozen=True)
 class CalculationNodeConfig:
-    tf_timeout: float = 0.3
+    tf_timeout: float = 0.3          # s an image waits for its pose, from its arrival and from its stamp
+    max_tf_gap: float = 0.5          # s without a tracker sample across which no pose is interpolated
+    max_future: float = 0.5          # s an image or a transform may be stamped ahead of the node's clock
     queue_size: int = 2000
+    queue_bytes: int = 256 * 2 ** 20  # bytes of queued images at most (the oldest go first)
     max_pose_distance: float = 0.1
     status_rate: float = 2.0
     marker_rate: float = 2.0
@@ -33,9 +36,16 @@ class CalculationNodeConfig:
     roi_auto_idle: float = 1.0       # s without a new image that also decides it (a recording ended)
     roi_auto_margin: float = 0.01    # m added around the sweep on every side
     map_period: float = 2.0          # s between guide/voxel_map clouds (only while subscribed; 0: never)
+    session_dir: str = ""            # the session's state and recording ("": a new folder under ~/.ros/freehand_us_guide/sessions)
+    resume: str = ""                 # a session folder of an earlier run to continue ("" or "false": fresh)
+    save_period: float = 5.0         # s between state saves (and after every path)
 
     def validate(self) -> None:
         check_range("node/tf_timeout", self.tf_timeout, 0.0, 10.0)
+        check_range("node/max_tf_gap", self.max_tf_gap, 0.001, 10.0)
+        check_range("node/max_future", self.max_future, 0.0, 10.0)
+        check_range("node/queue_bytes", self.queue_bytes, 2 ** 20, 2 ** 34)
+        check_range("node/save_period", self.save_period, 0.5, 3600.0)
         check_range("node/queue_size", self.queue_size, 1, 100000)
         check_range("node/max_pose_distance", self.max_pose_distance, 0.0, 10.0)
         check_range("node/status_rate", self.status_rate, 0.1, 50.0)

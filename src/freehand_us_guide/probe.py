@@ -23,14 +23,14 @@ class Frames:
 class Mount:
     """camera_link → probe (thesis eq. 4.1: Rz(−90°); §5.1.3: offset in metres)."""
 
-    translation: tuple = (-0.0398, -0.0175, -0.1065)
-    rpy: tuple = (0.0, 0.0, -np.pi / 2)
+    translation: tuple[float, float, float] = (-0.0398, -0.0175, -0.1065)
+    rpy: tuple[float, float, float] = (0.0, 0.0, -np.pi / 2)
 
     def validate(self) -> None:
         for axis, value in zip("xyz", self.translation):
-            check_range(f"camera_to_probe/translation/{axis}", value, -1.0, 1.0)
+            check_range(f"probe/camera_to_probe/translation/{axis}", value, -1.0, 1.0)
         for axis, value in zip(("roll", "pitch", "yaw"), self.rpy):
-            check_range(f"camera_to_probe/rpy/{axis}", value, -np.pi, np.pi)
+            check_range(f"probe/camera_to_probe/rpy/{axis}", value, -np.pi, np.pi)
 
     def matrix(self) -> np.ndarray:
         roll, pitch, yaw = self.rpy
@@ -38,24 +38,26 @@ class Mount:
 
 
 def validate_image(image: ImageGeometry) -> None:
-    check_range("image/rows", image.rows, 8, 8192)
-    check_range("image/columns", image.columns, 8, 8192)
-    check_range("image/spacing_u", image.spacing_u, 1e-6, 1e-2)
-    check_range("image/spacing_v", image.spacing_v, 1e-6, 1e-2)
+    """Ranges of an image geometry, named as the ``probe/image`` parameters it is read from (or
+    that a source announces it in)."""
+    check_range("probe/image/rows", image.rows, 8, 8192)
+    check_range("probe/image/columns", image.columns, 8, 8192)
+    check_range("probe/image/spacing_u", image.spacing_u, 1e-6, 1e-2)
+    check_range("probe/image/spacing_v", image.spacing_v, 1e-6, 1e-2)
     if image.kind not in ("linear", "curvilinear"):
-        raise ValueError(f"parameter 'image/kind' = {image.kind!r} must be 'linear' or 'curvilinear'")
+        raise ValueError(f"parameter 'probe/image/kind' = {image.kind!r} must be 'linear' or 'curvilinear'")
     if image.kind == "curvilinear":
-        check_range("image/radius", image.radius, 1e-3, 0.5)
-        check_range("image/fan_angle", image.fan_angle, 1e-2, np.pi)
+        check_range("probe/image/radius", image.radius, 1e-3, 0.5)
+        check_range("probe/image/fan_angle", image.fan_angle, 1e-2, np.pi)
     if image.data_region:
         if len(image.data_region) != 4:
-            raise ValueError(f"parameter 'image/data_region' = {list(image.data_region)!r} must be "
+            raise ValueError(f"parameter 'probe/image/data_region' = {list(image.data_region)!r} must be "
                              "[x, y, width, height] in pixels, or [] for the whole image")
         x, y, width, height = image.data_region
-        check_range("image/data_region/x", x, 0, image.columns - 1)
-        check_range("image/data_region/y", y, 0, image.rows - 1)
-        check_range("image/data_region/width", width, 1, image.columns - x)
-        check_range("image/data_region/height", height, 1, image.rows - y)
+        check_range("probe/image/data_region/x", x, 0, image.columns - 1)
+        check_range("probe/image/data_region/y", y, 0, image.rows - 1)
+        check_range("probe/image/data_region/width", width, 1, image.columns - x)
+        check_range("probe/image/data_region/height", height, 1, image.rows - y)
 
 
 @dataclass(frozen=True)
@@ -64,14 +66,10 @@ class ProbeSetup:
     camera_to_probe: Mount = field(default_factory=Mount)
     image: ImageGeometry = field(default_factory=ImageGeometry)
 
+    def validate(self) -> None:
+        validate_image(self.image)
+
     @classmethod
     def from_mapping(cls, mapping: Mapping[str, Any] | None) -> "ProbeSetup":
-        mapping = dict(mapping or {})
-        unknown = sorted(set(mapping) - {"frames", "camera_to_probe", "image"})
-        if unknown:
-            raise ValueError(f"unknown parameter(s) {', '.join('probe/' + k for k in unknown)}")
-        image = from_mapping(ImageGeometry, mapping.get("image"), "probe/image")
-        validate_image(image)
-        return cls(frames=from_mapping(Frames, mapping.get("frames"), "probe/frames"),
-                   camera_to_probe=from_mapping(Mount, mapping.get("camera_to_probe"), "probe/camera_to_probe"),
-                   image=image)
+        """The setup from the ``probe`` parameters (config/probe.yaml), checked."""
+        return from_mapping(cls, mapping, "probe")

@@ -3,6 +3,7 @@ import pathlib
 
 import numpy as np
 import pytest
+import yaml
 
 from freehand_us_guide import voxel_state
 from freehand_us_guide.simulation.phantom import Material, Phantom, load_phantom
@@ -84,15 +85,62 @@ def test_union_and_rotation_from_dict():
     assert name_at(phantom, [0.0065, 0.0, -0.12]) == "agar"
 
 
+ROD = {"type": "cylinder", "start": [0, 0, -0.12], "end": [0.01, 0, -0.12], "radius": 0.002, "material": "wood"}
+
+
 @pytest.mark.parametrize("change, message", [
-    ({"medium": "steel"}, "steel"),
-    ({"shapes": [{"type": "torus", "material": "agar"}]}, "torus"),
-    ({"materials": {"agar": {"speed_of_sound": -1.0}, "air": {}}}, "speed_of_sound"),
-    ({"materials": {"agar": {"colour": 3}, "air": {}}}, "colour"),
+    ({"medium": "steel"}, "parameter 'medium' = 'steel': one of the materials ['agar', 'air', 'wood']"),
+    ({"shapes": [{"type": "torus", "material": "agar"}]}, "parameter 'shapes/0/type' = 'torus': one of box, "),
+    ({"materials": {"agar": {"speed_of_sound": -1.0}, "air": {}}},
+     "parameter 'materials/agar/speed_of_sound' = -1.0: > 0 m/s"),
+    ({"materials": {"agar": {"colour": 3}, "air": {}}}, "parameter 'materials/agar/colour' = 3: unknown"),
+    # The tester's cases (issue 17): a traceback and a typo accepted silently.
+    ({"materials": {"agar": {"attenuation": "high"}, "air": {}}},
+     "parameter 'materials/agar/attenuation' = 'high': a number"),
+    ({"speckle_sed": 3}, "parameter 'speckle_sed' = 3: unknown; known: above, bounds, materials, medium, name, "),
+    # Every level, optional keys included.
+    ({"speckle_seed": 1.5}, "parameter 'speckle_seed' = 1.5: a whole number"),
+    ({"above": 0}, "parameter 'above' = 0: a text"),
+    ({"surface_z": None}, "parameter 'surface_z' = None: a number"),
+    ({"bounds": {"min": [0, 0, -0.1]}}, "parameter 'bounds/max' is missing: a list of 3 numbers"),
+    ({"bounds": {"min": [-0.02, -0.02, -0.14], "max": [0.02, 0.02], "mid": 0}}, "parameter 'bounds/mid' = 0: unknown"),
+    ({"materials": {"agar": []}}, "parameter 'materials/agar' = []: a section with keys"),
+    ({"materials": {"agar": {"name": "gel"}, "air": {}}}, "parameter 'materials/agar/name' = 'gel': unknown"),
+    ({"materials": {}}, "parameter 'materials' = {}: at least one material"),
+    ({"shapes": {"rod": ROD}}, "parameter 'shapes' = {'rod': "),
+    ({"shapes": ["rod"]}, "parameter 'shapes/0' = 'rod': a section of keys"),
+    ({"shapes": [ROD, {**ROD, "raduis": 0.002}]}, "parameter 'shapes/1/raduis' = 0.002: unknown; known: end, "),
+    ({"shapes": [{**ROD, "rpy": [0, 0, 1]}]}, "parameter 'shapes/0/rpy' = [0, 0, 1]: unknown"),   # a rod ignored it
+    ({"shapes": [{**ROD, "end": ROD["start"]}]}, "parameter 'shapes/0/end' = [0.0, 0.0, -0.12]: a point other than"),
+    ({"shapes": [{**ROD, "radius": 0}]}, "parameter 'shapes/0/radius' = 0.0: > 0 m"),
+    ({"shapes": [{k: v for k, v in ROD.items() if k != "material"}]}, "parameter 'shapes/0/material' is missing"),
+    ({"shapes": [{**ROD, "material": "steel"}]}, "parameter 'shapes/0/material' = 'steel': one of the materials"),
+    ({"shapes": [{"type": "box", "center": [0, 0, -0.12], "size": [0.01, "a", 0.01], "material": "wood"}]},
+     "parameter 'shapes/0/size' = [0.01, 'a', 0.01]: a list of 3 numbers"),
+    ({"shapes": [{"type": "sphere", "center": [0, 0, -0.12], "radius": 0.003, "rpy": [0, 0, 1], "material": "wood"}]},
+     "parameter 'shapes/0/rpy' = [0, 0, 1]: unknown; known: center, material, name, radius, type"),
+    ({"shapes": [{"type": "union", "material": "wood", "members": []}]}, "parameter 'shapes/0/members' = []: at least"),
+    ({"shapes": [{"type": "union", "material": "wood", "members": [ROD]}]},
+     "parameter 'shapes/0/members/0/material' = 'wood': not for a union member"),
+    ({"shapes": [{"type": "union", "material": "wood", "members": [
+        {"type": "ellipsoid", "center": [0, 0, -0.12], "radii": [0.01, 0.0, 0.01]}]}]},
+     "parameter 'shapes/0/members/0/radii' = [0.01, 0.0, 0.01]: > 0 m each"),
 ])
 def test_invalid_phantoms_are_rejected_by_name(change, message):
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError) as error:
         Phantom.from_dict(small_spec(**change))
+    assert str(error.value).startswith(message) and "\n" not in str(error.value)
+
+
+def test_a_phantom_file_error_names_the_file_and_the_key(tmp_path):
+    path = tmp_path / "phantom.yaml"
+    path.write_text(yaml.safe_dump(small_spec(speckle_sed=3)))
+    with pytest.raises(ValueError, match=f"^phantom {path}: parameter 'speckle_sed' = 3: unknown"):
+        load_phantom(path)
+    path.write_text("surface_z: -0.1\nbounds: {min: [0, 0\n")
+    with pytest.raises(ValueError, match=f"^phantom {path}: not valid YAML: ") as error:
+        load_phantom(path)
+    assert "\n" not in str(error.value)
 
 
 def test_material_validate_names_the_parameter():

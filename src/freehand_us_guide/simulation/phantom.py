@@ -9,17 +9,21 @@ the bottom layer continues downwards.
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import Any, Mapping
 
 import numpy as np
 import yaml
 
 from .. import voxel_state
+from ..config import from_mapping
 from ..geometry import rot_x, rot_y, rot_z
 from ..voxel_map import VoxelMap
 
 STATES = {"background": voxel_state.BACKGROUND, "inclusion": voxel_state.INCLUSION,
           "obstacle": voxel_state.OBSTACLE}
+
+Vector = tuple[float, float, float]
 
 # Points evaluated at once when a shape is voxelised or queried (bounds temporary memory).
 _CHUNK_POINTS = 1 << 20
@@ -55,7 +59,7 @@ class Material:
                   ("state", self.state in STATES, f"one of {sorted(STATES)}")]
         for name, ok, allowed in checks:
             if not ok:
-                raise ValueError(f"material {self.name!r}: {name}={getattr(self, name)!r} must be {allowed}")
+                raise ValueError(f"parameter 'materials/{self.name}/{name}' = {getattr(self, name)!r}: {allowed}")
 
 
 def rotation_from_rpy(rpy) -> np.ndarray:
@@ -206,21 +210,116 @@ class Union(Shape):
         return np.min(lows, axis=0), np.max(highs, axis=0)
 
 
-def shape_from_dict(spec: dict) -> Shape:
-    """One shape of the phantom YAML (type box, ellipsoid, sphere, cylinder/rod or union)."""
+@dataclass(frozen=True, kw_only=True)
+class _ShapeSpec:
+    """Keys of every shape entry of the phantom YAML: its type and, for a top-level entry, its
+    region name and material (union members take their union's)."""
+
+    type: str
+    name: str = ""
+    material: str = ""
+
+
+@dataclass(frozen=True, kw_only=True)
+class _BoxSpec(_ShapeSpec):
+    center: Vector
+    size: Vector
+    rpy: Vector = (0.0, 0.0, 0.0)
+
+    def build(self, section: str) -> Shape:
+        _check_positive(f"{section}/size", self.size)
+        return Box(self.center, self.size, rotation_from_rpy(self.rpy))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _EllipsoidSpec(_ShapeSpec):
+    center: Vector
+    radii: Vector
+    rpy: Vector = (0.0, 0.0, 0.0)
+
+    def build(self, section: str) -> Shape:
+        _check_positive(f"{section}/radii", self.radii)
+        return Ellipsoid(self.center, self.radii, rotation_from_rpy(self.rpy))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _SphereSpec(_ShapeSpec):
+    center: Vector
+    radius: float
+
+    def build(self, section: str) -> Shape:
+        _check_positive(f"{section}/radius", (self.radius,))
+        return Ellipsoid(self.center, [self.radius] * 3)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _CylinderSpec(_ShapeSpec):
+    start: Vector
+    end: Vector
+    radius: float
+
+    def build(self, section: str) -> Shape:
+        _check_positive(f"{section}/radius", (self.radius,))
+        if self.start == self.end:
+            raise ValueError(f"parameter '{section}/end' = {list(self.end)}: a point other than start")
+        return Cylinder(self.start, self.end, self.radius)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _UnionSpec(_ShapeSpec):
+    members: tuple[dict, ...]
+
+    def build(self, section: str) -> Shape:
+        if not self.members:
+            raise ValueError(f"parameter '{section}/members' = []: at least one shape")
+        names = [f"{section}/members/{i}" for i in range(len(self.members))]
+        return Union([_shape_spec(member, name, member=True).build(name) for member, name in zip(self.members, names)])
+
+
+_SHAPES = {"box": _BoxSpec, "ellipsoid": _EllipsoidSpec, "sphere": _SphereSpec,
+           "cylinder": _CylinderSpec, "rod": _CylinderSpec, "union": _UnionSpec}
+
+
+def _check_positive(name: str, values: tuple) -> None:
+    if not all(v > 0.0 for v in values):
+        given, allowed = (values[0], "> 0 m") if len(values) == 1 else (list(values), "> 0 m each")
+        raise ValueError(f"parameter '{name}' = {given}: {allowed}")
+
+
+def _shape_spec(spec: dict, section: str, member: bool) -> _ShapeSpec:
+    """The checked keys of one shape entry (type box, ellipsoid, sphere, cylinder/rod or union)."""
     kind = spec.get("type")
-    rotation = rotation_from_rpy(spec["rpy"]) if "rpy" in spec else None
-    if kind == "box":
-        return Box(spec["center"], spec["size"], rotation)
-    if kind == "ellipsoid":
-        return Ellipsoid(spec["center"], spec["radii"], rotation)
-    if kind == "sphere":
-        return Ellipsoid(spec["center"], [spec["radius"]] * 3)
-    if kind in ("cylinder", "rod"):
-        return Cylinder(spec["start"], spec["end"], spec["radius"])
-    if kind == "union":
-        return Union([shape_from_dict(member) for member in spec["members"]])
-    raise ValueError(f"shape type {kind!r} must be one of box, ellipsoid, sphere, cylinder, rod, union")
+    if not isinstance(kind, str) or kind not in _SHAPES:
+        raise ValueError(f"parameter '{section}/type' = {kind!r}: one of {', '.join(_SHAPES)}")
+    entry = from_mapping(_SHAPES[kind], spec, section)
+    for key in ("name", "material") if member else ():
+        if key in spec:
+            raise ValueError(f"parameter '{section}/{key}' = {spec[key]!r}: not for a union member "
+                             "(it takes the union's)")
+    if not member and not entry.material:
+        raise ValueError(f"parameter '{section}/material' is missing: the name of one of the materials")
+    return entry
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    min: Vector
+    max: Vector
+
+
+@dataclass(frozen=True)
+class _PhantomSpec:
+    """The phantom YAML's top level (see config/phantom_thesis.yaml); materials and shapes are
+    checked entry by entry."""
+
+    surface_z: float
+    bounds: _Bounds
+    medium: str
+    materials: dict
+    shapes: tuple[dict, ...] = ()
+    above: str = "air"
+    speckle_seed: int = 0
+    name: str = "phantom"
 
 
 @dataclass(frozen=True)
@@ -244,18 +343,22 @@ class Phantom:
         for material in self.materials:
             material.validate()
         index = {m.name: i for i, m in enumerate(self.materials)}
-        for needed in [medium, above] + [material for _, _, material in shapes]:
-            if needed not in index:
-                raise ValueError(f"phantom {name!r}: material {needed!r} must be one of {sorted(index)}")
+        needed = [("medium", medium), ("above", above)]
+        needed += [(f"shapes/{i}/material", material) for i, (_, _, material) in enumerate(shapes)]
+        for key, material in needed:
+            if material not in index:
+                raise ValueError(f"parameter '{key}' = {material!r}: one of the materials {sorted(index)}")
         if len(shapes) > 250:
-            raise ValueError(f"phantom {name!r}: shapes must number at most 250, got {len(shapes)}")
+            raise ValueError(f"parameter 'shapes' (phantom {name!r}): at most 250 shapes, got {len(shapes)}")
         self.surface_z = float(surface_z)
         self.bounds_min = np.asarray(bounds_min, dtype=float)
         self.bounds_max = np.asarray(bounds_max, dtype=float)
         if not np.all(self.bounds_max > self.bounds_min):
-            raise ValueError(f"phantom {name!r}: bounds max must exceed bounds min on every axis")
+            raise ValueError(f"parameter 'bounds/max' = {list(self.bounds_max)}: above bounds/min "
+                             f"{list(self.bounds_min)} on every axis")
         if not self.bounds_min[2] < self.surface_z <= self.bounds_max[2]:
-            raise ValueError(f"phantom {name!r}: surface_z must lie in (bounds min z, bounds max z]")
+            raise ValueError(f"parameter 'surface_z' = {self.surface_z}: in (bounds/min z, bounds/max z] = "
+                             f"({self.bounds_min[2]}, {self.bounds_max[2]}]")
         self.speckle_seed = int(speckle_seed)
         self.region_names = ["medium"] + [n for n, _, _ in shapes] + ["above"]
         self.shapes = [shape for _, shape, _ in shapes]
@@ -264,22 +367,20 @@ class Phantom:
         self._volumes: dict[float, RegionVolume] = {}
 
     @classmethod
-    def from_dict(cls, spec: dict) -> "Phantom":
-        """Phantom from the structure of the phantom YAML files (see config/phantom_thesis.yaml)."""
-        allowed = {f.name for f in fields(Material)} - {"name"}
-        materials = []
-        for material_name, properties in spec["materials"].items():
-            unknown = set(properties) - allowed
-            if unknown:
-                raise ValueError(f"material {material_name!r}: unknown keys {sorted(unknown)}, "
-                                 f"allowed {sorted(allowed)}")
-            materials.append(Material(name=material_name, **properties))
-        shapes = [(entry.get("name", f"shape{i}"), shape_from_dict(entry), entry["material"])
-                  for i, entry in enumerate(spec.get("shapes", []))]
-        bounds = spec["bounds"]
-        return cls(materials, spec["medium"], shapes, spec["surface_z"], bounds["min"], bounds["max"],
-                   above=spec.get("above", "air"), speckle_seed=spec.get("speckle_seed", 0),
-                   name=spec.get("name", "phantom"))
+    def from_dict(cls, spec: Mapping[str, Any] | None) -> "Phantom":
+        """Phantom from the structure of the phantom YAML files (see config/phantom_thesis.yaml):
+        unknown keys and values of the wrong type are refused at every level, naming the key."""
+        layout = from_mapping(_PhantomSpec, spec, "")
+        if not layout.materials:
+            raise ValueError("parameter 'materials' = {}: at least one material")
+        materials = [from_mapping(Material, properties, f"materials/{name}", name=str(name))
+                     for name, properties in layout.materials.items()]
+        shapes = []
+        for i, entry in enumerate(layout.shapes):
+            shape = _shape_spec(entry, f"shapes/{i}", member=False)
+            shapes.append((shape.name or f"shape{i}", shape.build(f"shapes/{i}"), shape.material))
+        return cls(materials, layout.medium, shapes, layout.surface_z, layout.bounds.min, layout.bounds.max,
+                   above=layout.above, speckle_seed=layout.speckle_seed, name=layout.name)
 
     def material_label(self, name: str) -> int:
         """Label of a material by name, to compare with ``material_at``."""
@@ -370,6 +471,13 @@ class Phantom:
 
 
 def load_phantom(path: str | pathlib.Path) -> Phantom:
-    """Phantom from a YAML file (see config/phantom_thesis.yaml for the format)."""
+    """Phantom from a YAML file (see config/phantom_thesis.yaml for the format); a bad value is
+    a ValueError naming the file and the key."""
     with open(path, encoding="utf-8") as stream:
-        return Phantom.from_dict(yaml.safe_load(stream))
+        text = stream.read()
+    try:
+        return Phantom.from_dict(yaml.safe_load(text))
+    except yaml.YAMLError as error:
+        raise ValueError(f"phantom {path}: not valid YAML: {' '.join(str(error).split())}") from error
+    except ValueError as error:
+        raise ValueError(f"phantom {path}: {error}") from error

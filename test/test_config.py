@@ -11,6 +11,8 @@ import yaml
 from freehand_us_guide.config import from_mapping
 from freehand_us_guide.probe import ProbeSetup
 from freehand_us_guide.ros.params import calculation_config, read_config
+from freehand_us_guide.ros.simulation_node import simulation_parameters
+from freehand_us_guide.simulation import load_simulation_config
 from freehand_us_guide.simulation.phantom import load_phantom
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -152,6 +154,37 @@ def test_an_annotation_it_cannot_check_is_a_programming_error():
 
     with pytest.raises(TypeError, match="cannot check"):
         from_mapping(Odd, {"when": 1j}, "odd")
+
+
+# --- the simulator's nodes: simulation_node and operator_node share config/simulation.yaml ------
+def node_parameters(simulation_yaml: str, **launch) -> dict:
+    """A node's private parameters as guide.launch gives them: the YAML plus its <param>s."""
+    return {**yaml.safe_load((CONFIG / simulation_yaml).read_text()), **launch}
+
+
+@pytest.mark.parametrize("simulation_yaml", ["simulation.yaml", "simulation_evaluation.yaml"])
+def test_both_simulator_nodes_take_their_launch_parameters(simulation_yaml):
+    simulation = simulation_parameters(node_parameters(simulation_yaml, phantom=str(CONFIG / "phantom_thesis.yaml")))
+    operator = simulation_parameters(node_parameters(simulation_yaml, seed=1))
+    renderer, operator_config = load_simulation_config(CONFIG / simulation_yaml)
+    assert simulation.renderer == operator.renderer == renderer
+    assert simulation.operator == operator.operator == operator_config
+    assert simulation.publish_rate == 20.0 and operator.seed == 1
+    assert operator.start_position == (0.0, 0.0, -0.10) and operator.true_frame == "sim_probe"
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"seed": "1"}, "parameter 'seed' = '1': a whole number"),
+    ({"start_position": [0.0, -0.1]}, "parameter 'start_position' = [0.0, -0.1]: a list of 3 numbers"),
+    ({"true_frame": 5}, "parameter 'true_frame' = 5: a text"),
+    ({"phantom": 20240115}, "parameter 'phantom' = 20240115: a text"),
+    ({"publish_rate": 500.0}, "parameter 'publish_rate' = 500.0 is outside the allowed range [0.1, 200.0]"),
+    ({"confirm_dealy": 1.0}, "parameter 'confirm_dealy' = 1.0: unknown; known: confirm_delay"),
+    ({"renderer": {}}, "parameter 'renderer' = {}: an empty section"),
+    ({"operator": {"speed": "fast"}}, "parameter 'operator/speed' = 'fast': a number"),
+])
+def test_simulator_node_parameters_of_the_wrong_type_are_named(change, message):
+    assert refusal(simulation_parameters, node_parameters("simulation.yaml", **change)).startswith(message)
 
 
 # --- every shipped config still loads ------------------------------------------------------------

@@ -15,32 +15,22 @@ import tf2_ros
 from freehand_us_guide.msg import ScanPath as ScanPathMsg
 from freehand_us_guide.srv import ConfirmPath
 
-from ..config import from_mapping
 from ..geometry import invert_pose, upright_probe_pose
-from ..simulation.operator import OperatorConfig, SimulatedOperator
-from ..validation import check_range
+from ..simulation.operator import SimulatedOperator
 from .conversions import matrix_to_transform, msg_to_scan_path
 from .params import read_config, read_probe_setup
+from .simulation_node import simulation_parameters
 from .timer_publish import publish_unless_shutdown
 
 
 class OperatorNode:
     def __init__(self):
         self.probe = read_probe_setup()
-        params = rospy.get_param("~", {})
-        self.rate = float(params.get("tf_rate", 50.0))
-        self.confirm_delay = float(params.get("confirm_delay", 3.0))
-        self.true_frame = params.get("true_frame", "sim_probe")
-        start = params.get("start_position", [0.0, 0.0, -0.10])
-        seed = int(params.get("seed", 0))
-        try:
-            check_range("~tf_rate", self.rate, 1.0, 1000.0)
-            check_range("~confirm_delay", self.confirm_delay, 0.0, 600.0)
-        except ValueError as error:
-            rospy.logfatal(f"operator_node: {error}")
-            raise SystemExit(2) from error
-        config = read_config(lambda p: from_mapping(OperatorConfig, p.get("operator"), "~operator"))
-        self.operator = SimulatedOperator(config, seed, upright_probe_pose(*map(float, start), 0.0))
+        config = read_config(simulation_parameters)
+        self.rate = config.tf_rate
+        self.confirm_delay = config.confirm_delay
+        self.true_frame = config.true_frame
+        self.operator = SimulatedOperator(config.operator, config.seed, upright_probe_pose(*config.start_position, 0.0))
         self.camera_from_probe = invert_pose(self.probe.camera_to_probe.matrix())
         self.broadcaster = tf2_ros.TransformBroadcaster()
         self.path_id: int | None = None

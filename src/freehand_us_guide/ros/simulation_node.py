@@ -5,12 +5,15 @@ with that pose's time, so the calculation node looks the tracked pose up at the 
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import rospy
 import tf2_ros
 from sensor_msgs.msg import Image
 
 from ..config import from_mapping
 from ..simulation.bmode import BModeSimulator, RendererConfig
+from ..simulation.operator import OperatorConfig
 from ..simulation.phantom import load_phantom
 from ..validation import check_range
 from .conversions import array_to_image, transform_to_matrix
@@ -18,21 +21,51 @@ from .params import read_config, read_probe_setup
 from .timer_publish import publish_unless_shutdown
 
 
+@dataclass(frozen=True)
+class SimulationParameters:
+    """Private parameters of simulation_node and operator_node. Both load config/simulation.yaml,
+    so each takes, and checks, the other's keys too: a typo is refused by both."""
+
+    publish_rate: float = 20.0                 # Hz, simulation_node's image stream
+    phantom: str = ""                          # phantom YAML (simulation_node needs one)
+    renderer: RendererConfig = field(default_factory=RendererConfig)
+    operator: OperatorConfig = field(default_factory=OperatorConfig)
+    tf_rate: float = 50.0                      # Hz, operator_node's tf
+    confirm_delay: float = 3.0                 # s a finished path waits before operator_node confirms it
+    true_frame: str = "sim_probe"              # tf frame of where the probe really is
+    start_position: tuple[float, float, float] = (0.0, 0.0, -0.10)   # m, the operator's probe at start
+    seed: int = 0                              # operator noise
+
+    def validate(self) -> None:
+        check_range("publish_rate", self.publish_rate, 0.1, 200.0)
+        check_range("tf_rate", self.tf_rate, 1.0, 1000.0)
+        check_range("confirm_delay", self.confirm_delay, 0.0, 600.0)
+        if not self.true_frame:
+            raise ValueError("parameter 'true_frame' = '': a tf frame name")
+
+
+def simulation_parameters(params: dict) -> SimulationParameters:
+    """SimulationParameters from a node's private parameters (a plain mapping, testable without ROS)."""
+    return from_mapping(SimulationParameters, params, "~")
+
+
 class SimulationNode:
     def __init__(self):
         self.probe = read_probe_setup()
-        params = rospy.get_param("~", {})
-        self.rate = float(params.get("publish_rate", 20.0))
-        self.true_frame = params.get("true_frame", "sim_probe")
+        config = read_config(simulation_parameters)
+        self.rate = config.publish_rate
+        self.true_frame = config.true_frame
         try:
-            check_range("~publish_rate", self.rate, 0.1, 200.0)
-            phantom = load_phantom(params["phantom"])
-        except (KeyError, OSError, ValueError) as error:
-            rospy.logfatal(f"simulation_node: parameter '~phantom' (a phantom YAML file) or '~publish_rate': {error}")
+            phantom = load_phantom(config.phantom)
+        except OSError as error:
+            rospy.logfatal(f"{rospy.get_name()}: parameter 'phantom' = {config.phantom!r}: "
+                           f"a readable phantom YAML file ({error.strerror or error})")
             raise SystemExit(2) from error
-        renderer = read_config(lambda p: from_mapping(RendererConfig, p.get("renderer"), "~renderer"))
+        except ValueError as error:                # names the file and its key
+            rospy.logfatal(f"{rospy.get_name()}: {error}")
+            raise SystemExit(2) from error
         rospy.loginfo("simulation_node: preparing the phantom volumes ...")
-        self.simulator = BModeSimulator(phantom, self.probe.image, renderer)
+        self.simulator = BModeSimulator(phantom, self.probe.image, config.renderer)
         self.tf = tf2_ros.Buffer()
         self.listener = tf2_ros.TransformListener(self.tf)
         self.publisher = rospy.Publisher("us/image", Image, queue_size=10)

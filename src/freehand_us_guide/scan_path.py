@@ -31,6 +31,16 @@ class ScanPath:
         self.poses = np.asarray(self.poses, dtype=float).reshape(-1, 4, 4)
         self.anchor = np.asarray(self.anchor, dtype=float)
 
+    def state(self) -> dict:
+        """Everything that makes this path, as copies (a saved session must not see later edits)."""
+        return {"id": int(self.id), "kind": self.kind.name, "poses": self.poses.copy(), "anchor": self.anchor.copy(),
+                "expected_gain": float(self.expected_gain), "description": self.description}
+
+    @classmethod
+    def from_state(cls, state: dict) -> "ScanPath":
+        return cls(id=int(state["id"]), kind=PathKind[state["kind"]], poses=state["poses"], anchor=state["anchor"],
+                   expected_gain=float(state["expected_gain"]), description=state["description"])
+
 
 def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in radians between rotations a and b (each (..., 3, 3))."""
@@ -89,6 +99,17 @@ class PathProgress:
         if self._last is not None and abs(nearest - self._last) <= self.bridge:
             self.reached[min(nearest, self._last):max(nearest, self._last) + 1] = True
         self._last = nearest
+
+    def state(self) -> dict:
+        """The waypoints reached and the last one: a resumed path keeps the operator's progress."""
+        return {"reached": self.reached.copy(), "last": self._last}
+
+    def restore(self, state: dict) -> None:
+        reached = np.asarray(state["reached"], dtype=bool)
+        if reached.shape != self.reached.shape:
+            raise ValueError(f"saved progress has {reached.size} waypoints, the path {self.reached.size}")
+        self.reached = reached.copy()
+        self._last = None if state["last"] is None else int(state["last"])
 
     @property
     def fraction(self) -> float:

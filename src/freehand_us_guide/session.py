@@ -2,6 +2,7 @@
 operator scans → replan, then re-aim at blurred voxels, then done."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -195,3 +196,45 @@ class GuideSession:
     def finish(self) -> None:
         self.current, self.progress = None, None
         self.phase = Phase.DONE
+
+    def state(self) -> dict:
+        """Everything a restart needs to go on as if uninterrupted (copies; the map is saved apart).
+
+        The strategy's name is kept to refuse resuming under another strategy, whose position
+        (a raster lane, a random generator) would mean nothing.
+        """
+        return {"phase": self.phase.value,
+                "current": None if self.current is None else self.current.state(),
+                "progress": None if self.progress is None else self.progress.state(),
+                "records": [dataclasses.asdict(record) for record in self.records],
+                "refine_queue": [path.state() for path in self.refine_queue],
+                "attempts": self.attempts.copy(),
+                "next_id": self._next_id,
+                "last_planning_time": self.last_planning_time,
+                "strategy": self.config.strategy,
+                "strategy_state": self.strategy.state()}
+
+    @classmethod
+    def restore(cls, state: dict, voxel_map: VoxelMap, planner: Planner, config: SessionConfig = SessionConfig(),
+                clock=time.monotonic) -> "GuideSession":
+        """The session saved by :meth:`state`, on the restored ``voxel_map``; planner and config are the caller's."""
+        if state["strategy"] != config.strategy:
+            raise ValueError(f"the saved session ran strategy {state['strategy']!r}, "
+                             f"parameter 'session/strategy' is {config.strategy!r}")
+        attempts = np.asarray(state["attempts"])
+        if attempts.shape != voxel_map.shape or attempts.dtype != np.uint8:
+            raise ValueError(f"saved attempts are {attempts.dtype} {attempts.shape}, "
+                             f"the map is {voxel_map.shape}")
+        session = cls(voxel_map, planner, config, clock)
+        session.phase = Phase(state["phase"])
+        if state["current"] is not None:
+            session.current = ScanPath.from_state(state["current"])
+            session.progress = PathProgress(session.current, config.completion)
+            session.progress.restore(state["progress"])
+        session.records = [PathRecord(**record) for record in state["records"]]
+        session.refine_queue = [ScanPath.from_state(path) for path in state["refine_queue"]]
+        session.attempts = attempts.copy()
+        session._next_id = int(state["next_id"])
+        session.last_planning_time = float(state["last_planning_time"])
+        session.strategy.restore(state["strategy_state"])
+        return session

@@ -1,7 +1,9 @@
 """Where the next path comes from: the guided planner, or a baseline to compare it against.
 
 Every strategy answers ``next_path(voxel_map, path_id, previous_xy) -> ScanPath | None`` so the
-session, the nodes and the launch files are the same for all of them.
+session, the nodes and the launch files are the same for all of them. ``state()`` and
+``restore(state)`` carry a baseline's position (raster lane, random generator) across a restart:
+a resumed session suggests the path the uninterrupted one would have.
 """
 from __future__ import annotations
 
@@ -16,7 +18,17 @@ from .voxel_map import VoxelMap
 STRATEGIES = ("guided", "single_resolution", "raster", "random", "initial_only")
 
 
-class Guided:
+class _FromTheMap:
+    """A strategy whose next path follows from the map alone: nothing of its own to resume."""
+
+    def state(self) -> dict:
+        return {}
+
+    def restore(self, state: dict) -> None:
+        pass
+
+
+class Guided(_FromTheMap):
     """The next-best-scan planner (Algorithm 3), with or without the multi-resolution search."""
 
     def __init__(self, planner: Planner, multi_resolution: bool = True):
@@ -27,7 +39,7 @@ class Guided:
         return self.planner.next_path(voxel_map, path_id, previous, self.multi_resolution)
 
 
-class InitialOnly:
+class InitialOnly(_FromTheMap):
     """The initial scan and nothing else."""
 
     def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None) -> ScanPath | None:
@@ -62,6 +74,12 @@ class Raster:
         return ScanPath(id=path_id, kind=PathKind.LINEAR, poses=poses, anchor=poses[count // 2],
                         description=describe(PathKind.LINEAR, poses))
 
+    def state(self) -> dict:
+        return {"done": self.done}
+
+    def restore(self, state: dict) -> None:
+        self.done = int(state["done"])
+
 
 class RandomPoses:
     """A random pose in the workspace and a random sweep type around it."""
@@ -84,6 +102,13 @@ class RandomPoses:
         return ScanPath(id=path_id, kind=kind, poses=poses,
                         anchor=self.planner.surface_pose(candidate.x, candidate.y, candidate.yaw, voxel_map),
                         description=describe(kind, poses))
+
+    def state(self) -> dict:
+        return {"remaining": self.remaining, "rng": self.rng.bit_generator.state}
+
+    def restore(self, state: dict) -> None:
+        self.remaining = int(state["remaining"])
+        self.rng.bit_generator.state = state["rng"]
 
 
 def make_strategy(name: str, planner: Planner, seed: int = 0, max_paths: int = 40):

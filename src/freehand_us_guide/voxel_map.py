@@ -3,7 +3,7 @@
 operator's attention is wanted (priority)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -33,6 +33,19 @@ class RoiConfig:
             if len(box) != 6:
                 raise ValueError(f"parameter 'roi/priority_boxes' entry {box} needs 6 values "
                                  "[xmin, ymin, zmin, xmax, ymax, zmax] (m)")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "RoiConfig":
+        """The config saved as JSON (``dataclasses.asdict``): lists back to tuples, unknown keys refused,
+        so a saved region compares equal to the configured one."""
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"RoiConfig has no field(s) {unknown}")
+
+        def tuples(value):
+            return tuple(tuples(v) for v in value) if isinstance(value, (list, tuple)) else value
+
+        return cls(**{key: tuples(value) for key, value in values.items()})
 
 
 class VoxelMap:

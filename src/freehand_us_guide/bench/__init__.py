@@ -2,7 +2,9 @@
 import importlib
 import sys
 
-NAMES = ("sim", "planner", "normals", "reconstruct", "analysis")
+NAMES = ("sim", "planner", "normals", "reconstruct", "analysis", "soak", "scale")
+# name → (module, function) where it is not the module's main.
+ENTRIES = {"soak": ("soak", "soak_main"), "scale": ("soak", "scale_main")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -10,5 +12,6 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] not in NAMES:
         print(f"usage: bench {{{','.join(NAMES)}}} [options]", file=sys.stderr)
         return 2
-    module = importlib.import_module(f"{__name__}.{argv[0]}")
-    return module.main(argv[1:])
+    module_name, function = ENTRIES.get(argv[0], (argv[0], "main"))
+    module = importlib.import_module(f"{__name__}.{module_name}")
+    return getattr(module, function)(argv[1:])

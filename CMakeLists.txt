@@ -53,7 +53,7 @@ endif()
 catkin_install_python(PROGRAMS
   scripts/calculation_node scripts/simulation_node scripts/operator_node scripts/probe_frames
   scripts/analyze scripts/bench scripts/confirm scripts/demo scripts/evaluate scripts/reconstruct scripts/sim2d
-  scripts/replay scripts/igtl_bridge scripts/video_source scripts/tcp_stream
+  scripts/replay scripts/igtl_bridge scripts/video_source scripts/tcp_stream scripts/session_recorder
   DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(DIRECTORY config launch meshes rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
@@ -82,4 +82,5 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest(test/tcp_stream.test)
   add_rostest(test/video_source.test)
   add_rostest(test/time_offset.test)
+  add_rostest(test/durability.test)
 endif()

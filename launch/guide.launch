@@ -22,8 +22,12 @@
   <arg name="tcp_host" default="127.0.0.1" doc="address tcp_stream listens on (source:=tcp; 0.0.0.0 for a scanner on the network)"/>
   <arg name="rviz" default="true" doc="show the operator display"/>
   <arg name="voxel_size" default="0.002" doc="voxel edge length of the guidance map, m"/>
-  <arg name="record" default="false" doc="record image_topic, tf and /guide/* to a rosbag"/>
-  <arg name="bag_prefix" default="$(env HOME)/.ros/freehand_us_guide" doc="rosbag file prefix when record:=true"/>
+  <arg name="record" default="true"
+       doc="record image_topic, tf and /guide/* into the session folder (a restarted node registers what it missed)"/>
+  <arg name="sessions" default="$(env HOME)/.ros/freehand_us_guide/sessions" doc="where a new session's folder is made"/>
+  <arg name="resume" default="false" doc="a session folder of an earlier run to continue; false: a new session"/>
+  <arg name="session_dir" default="$(eval arg('resume') if str(arg('resume')).lower() != 'false' else arg('sessions') + '/' + anon('session'))"
+       doc="this session's state and recording; a respawned calculation_node continues from it"/>
   <arg name="results_dir" default="" doc="write summary.json and coverage.png here when the session is done"/>
   <arg name="image_topic" default="/us/image" doc="B-mode image stream (sensor_msgs/Image, mono8)"/>
   <arg name="phantom" default="$(find freehand_us_guide)/config/phantom_thesis.yaml" doc="phantom YAML (sim:=true)"/>
@@ -40,11 +44,15 @@
   <param if="$(eval source == 'replay')" name="/use_sim_time" value="true"/>
   <node pkg="freehand_us_guide" type="probe_frames" name="probe_frames"/>
 
-  <node pkg="freehand_us_guide" type="calculation_node" name="calculation_node" output="screen">
+  <!-- It respawns: on start it continues from the latest state saved in session_dir and
+       registers the images it missed from the recording (docs/durability.md). -->
+  <node pkg="freehand_us_guide" type="calculation_node" name="calculation_node" output="screen"
+        respawn="true" respawn_delay="1">
     <rosparam file="$(arg guide_config)" command="load"/>
+    <param name="node/session_dir" type="str" value="$(arg session_dir)"/>
     <param name="roi/voxel_size" value="$(arg voxel_size)"/>
-    <param name="node/results_dir" value="$(arg results_dir)"/>
-    <param name="session/strategy" value="$(arg strategy)"/>
+    <param name="node/results_dir" type="str" value="$(arg results_dir)"/>
+    <param name="session/strategy" type="str" value="$(arg strategy)"/>
     <param name="session/seed" value="$(arg seed)"/>
     <param name="node/roi_auto" value="$(eval roi == 'auto')"/>
     <param name="node/time_offset" value="$(arg time_offset)"/>
@@ -88,7 +96,7 @@
   <group if="$(arg sim)">
     <node pkg="freehand_us_guide" type="simulation_node" name="simulation_node" output="screen">
       <rosparam file="$(arg simulation_config)" command="load"/>
-      <param name="phantom" value="$(arg phantom)"/>
+      <param name="phantom" type="str" value="$(arg phantom)"/>
       <remap from="us/image" to="$(arg image_topic)"/>
     </node>
     <node pkg="freehand_us_guide" type="operator_node" name="operator_node" output="screen">
@@ -97,8 +105,11 @@
     </node>
   </group>
 
-  <node if="$(arg record)" pkg="rosbag" type="record" name="record"
-        args="-o $(arg bag_prefix) $(arg image_topic) /tf /tf_static /guide/status /guide/scan_path /guide/markers /guide/inner_surface"/>
+  <node if="$(arg record)" pkg="freehand_us_guide" type="session_recorder" name="session_recorder" output="screen"
+        respawn="true" respawn_delay="1">
+    <param name="session_dir" type="str" value="$(arg session_dir)"/>
+    <rosparam param="topics" subst_value="true">[$(arg image_topic), /tf, /tf_static, /guide/status, /guide/scan_path, /guide/markers, /guide/inner_surface]</rosparam>
+  </node>
   <!-- rviz/guide.rviz shows /us/image; the remap makes its image panel follow image_topic. -->
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find freehand_us_guide)/rviz/guide.rviz">
     <remap from="/us/image" to="$(arg image_topic)"/>

@@ -9,6 +9,7 @@ uint32 voxels_obstacle
 uint32 voxels_blurred           # known voxels whose boundary was seen only at grazing incidence
 uint32 voxels_weak              # known voxels seen only under the noise floor, with echoes from below
 uint32 images_registered
+time last_image_stamp            # stamp of the last registered image
 uint32 paths_suggested
 uint32 paths_completed
 string[] drop_reasons           # why inputs were rejected ...

@@ -156,7 +156,9 @@ def _launch(spec: RunSpec, run_dir: pathlib.Path, config: RunnerConfig) -> tuple
     command = ["roslaunch", "--wait", "freehand_us_guide", "guide.launch", "rviz:=false",
                f"voxel_size:={spec.voxel_size}", f"results_dir:={run_dir}", f"strategy:={spec.strategy}",
                f"seed:={spec.seed}", f"phantom:={spec.phantom_path}",
-               f"simulation_config:={config.simulation_config}", f"guide_config:={config.guide_config}"]
+               f"simulation_config:={config.simulation_config}", f"guide_config:={config.guide_config}",
+               # The evaluation keeps the map snapshots; a recording of every run's images would fill the disk.
+               "record:=false", f"sessions:={run_dir / 'sessions'}"]
     log_path = run_dir / "launch.log"
     started = time.monotonic()
     with open(log_path, "w", encoding="utf-8") as log:

@@ -5,6 +5,10 @@
 from __future__ import annotations
 
 import contextlib
+import glob
+import os
+import shutil
+import tempfile
 from typing import Iterator
 
 import numpy as np
@@ -12,6 +16,7 @@ import numpy as np
 from .bag_images import BagImageError, image_topic_count, open_bag
 
 TF_TOPICS = ("/tf", "/tf_static")
+TF_LEAD = 2.0     # s of tracking read before the first image to recover, for its interpolation
 
 
 def _conversions():
@@ -95,4 +100,53 @@ def iter_bag_images(bag, path: str, image_topic: str, rows: int, columns: int) -
                                 "(reconstruct needs mono8 images of the probe config's size)") from None
 
 
-__all__ = ["BagImageError", "check_session_bag", "iter_bag_images", "open_bag", "read_bag_poses", "session_bag"]
+def _readable_parts(folder: str, scratch: str) -> list[str]:
+    """The session recording's parts in time order; an open part (``.bag.active``: rosbag record is
+    still writing it, or died) is read through a reindexed copy in ``scratch``."""
+    import rosbag
+
+    parts = []
+    names = glob.glob(os.path.join(folder, "inputs_*.bag")) + glob.glob(os.path.join(folder, "inputs_*.bag.active"))
+    for path in sorted(names):
+        if path.endswith(".active"):
+            copy = os.path.join(scratch, os.path.basename(path)[: -len(".active")])
+            shutil.copyfile(path, copy)
+            try:
+                with rosbag.Bag(copy, "a", allow_unindexed=True) as bag:
+                    for _ in bag.reindex():
+                        pass
+            except (rosbag.ROSBagException, OSError, ValueError):
+                continue            # too little written yet to hold one chunk
+            path = copy
+        parts.append(path)
+    return parts
+
+
+def recorded_inputs(folder: str, image_topic: str, since: float) -> Iterator[tuple[str, object]]:
+    """What session_recorder recorded in ``folder``, as the node's own message classes: first
+    ("tf_static", TFMessage) all of it and ("tf", TFMessage) from bag time ``since`` − TF_LEAD,
+    then ("image", Image) from ``since`` on, in recording order. A damaged part ends that part only."""
+    import genpy
+    import rosbag
+    import rospy
+    from sensor_msgs.msg import Image
+    from tf2_msgs.msg import TFMessage
+
+    with tempfile.TemporaryDirectory(prefix="freehand_us_guide_recovery_") as scratch:
+        parts = _readable_parts(folder, scratch)
+        for topic, kind, start in (("/tf_static", TFMessage, 0.0), ("/tf", TFMessage, since - TF_LEAD),
+                                   (image_topic, Image, since)):
+            for path in parts:
+                try:
+                    with rosbag.Bag(path) as bag:
+                        for _, raw, _ in bag.read_messages(topics=[topic], raw=True,
+                                                           start_time=rospy.Time.from_sec(max(start, 0.0))):
+                            message = kind()
+                            message.deserialize(raw[1])
+                            yield ("image" if kind is Image else topic.lstrip("/")), message
+                except (rosbag.ROSBagException, genpy.DeserializationError, OSError):
+                    continue
+
+
+__all__ = ["BagImageError", "check_session_bag", "iter_bag_images", "open_bag", "read_bag_poses", "recorded_inputs",
+           "session_bag"]

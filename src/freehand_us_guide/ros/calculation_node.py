@@ -6,6 +6,7 @@ callbacks only queue inputs, so the core needs no locks and a slow plan never lo
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import os
 import threading
@@ -26,24 +27,27 @@ from .. import refine
 from ..geometry import ImageGeometry
 from ..image_analysis import ImageAnalyzer
 from ..io.tracked_frames import sweep_roi
-from ..io.map_io import load_map, save_map
+from ..io.map_io import save_map
+from ..io.session_state import RoiMismatch, SessionState, SessionStore, StateError, restore as restore_session, snapshot
 from ..io.volume_export import export_guidance_labelmap
 from ..planner import Planner
 from ..probe import ProbeSetup
 from ..registration import Registrar
 from ..session import GuideSession, Phase
 from ..summary import write_summary
-from ..voxel_map import VoxelMap
+from ..voxel_map import RoiConfig, VoxelMap
 from . import markers
 from .conversions import (InvalidInput, image_to_array, labelled_cloud, pose_to_matrix, points_to_cloud,
                           scan_path_to_msg)
-from .params import calculation_config, read_config, read_probe_setup
+from .bag_io import recorded_inputs
+from .params import CalculationNodeConfig, calculation_config, read_config, read_probe_setup
 from .tracking import TrackedTransforms
 
 DROP_REASONS = ("bad_encoding", "bad_size", "empty_image", "bad_frame", "bad_stamp", "future_stamp", "out_of_order",
                 "no_tf", "tf_gap", "bad_transform", "stale_transform", "pose_outside", "no_contact", "queue_full",
                 "stale_confirm")
 TF_CACHE = 120.0          # s of transforms kept: images may queue behind a plan
+RECOVERY_CACHE = 24 * 3600.0  # s of recorded transforms a recovery may span
 LATENCY_WINDOW = 1000     # registrations the status's latency figures are taken over
 COVERAGE_LOG_PERIOD = 0.1  # s of image time between coverage log entries (a long session's log stays small)
 
@@ -77,27 +81,37 @@ class PendingConfirm:
             return self.abandoned
 
 
+def session_folder(node: CalculationNodeConfig) -> tuple[str, bool]:
+    """The session's folder, and whether the user asked to resume one (then it must hold a state)."""
+    resume = node.resume.strip()
+    if resume and resume.lower() != "false":
+        return os.path.abspath(os.path.expanduser(resume)), True
+    if node.session_dir:
+        return os.path.abspath(os.path.expanduser(node.session_dir)), False
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return os.path.join(os.path.expanduser("~/.ros/freehand_us_guide/sessions"), f"{stamp}-{os.getpid()}"), False
+
+
 class CalculationNode:
     def __init__(self):
         self.probe = read_probe_setup()
         self.config = read_config(calculation_config)
+        node = self.config.node
         self.frames = self.probe.frames
-        self.time_offset = rospy.Duration.from_sec(self.config.node.time_offset)
+        self.time_offset = rospy.Duration.from_sec(node.time_offset)
         self.next_geometry_read = 0.0
         self.last_arrival = 0.0
         self.roi_poses: dict = {}           # roi_auto: stamp → (pose, geometry) of the frames seen so far
         self.map = self.session = None
         self.geometry = self.probe.image
-        if self.config.node.roi_auto and self.config.node.resume_map:
-            rospy.logwarn("node/roi_auto is ignored: the region of interest is the resumed map's (node/resume_map)")
-        if not self.config.node.roi_auto or self.config.node.resume_map:
-            self._build_core(self._initial_map(), self.probe.image, self.config.planner)
         self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
         self.images: collections.deque[QueuedImage] = collections.deque()
         self.queued_bytes = 0
         self.queue_lock = threading.Lock()
+        self.first_live_stamp: rospy.Time | None = None    # images from here on come live, not from the recording
         self.confirms: collections.deque[PendingConfirm] = collections.deque()
         self.images_registered = 0
+        self.images_recovered = 0
         self.last_stamp = rospy.Time(0)
         self.last_pose: np.ndarray | None = None
         self.coverage_log: list[tuple[float, float]] = []
@@ -106,7 +120,20 @@ class CalculationNode:
         self.before_refine: dict[str, int] | None = None   # blurred and weak voxels when that phase began
         self.refine_targets: np.ndarray | None = None
 
-        node = self.config.node
+        self.session_dir, resume_asked = session_folder(node)
+        self.store = SessionStore(self.session_dir, report=lambda path, reason: rospy.logwarn(
+            f"session state {path}: {reason}; using an older one"))
+        self.resumed_from = ""
+        loaded = self.store.load_latest()
+        if loaded is None and resume_asked:
+            rospy.logfatal(f"calculation_node: parameter 'node/resume' = {node.resume!r}: no usable session state "
+                           f"in {self.store.directory}")
+            raise SystemExit(2)
+        if loaded is not None:
+            self._resume(*loaded)
+        elif not node.roi_auto:
+            self._build_core(VoxelMap(self.config.roi), self.probe.image, self.config.planner)
+
         self.tracking = TrackedTransforms(TF_CACHE, node.max_future, node.max_tf_gap)
         rospy.Subscriber("/tf", TFMessage, self._on_tf, callback_args=False, queue_size=200)
         rospy.Subscriber("/tf_static", TFMessage, self._on_tf, callback_args=True, queue_size=200)
@@ -118,29 +145,84 @@ class CalculationNode:
         rospy.Service("guide/confirm_path", ConfirmPath, self._on_confirm)
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
 
-    def _build_core(self, voxel_map: VoxelMap, geometry: ImageGeometry, planner_config) -> None:
+    def _build_core(self, voxel_map: VoxelMap, geometry: ImageGeometry, planner_config,
+                    session: GuideSession | None = None) -> None:
         """Everything that depends on the region of interest and the image geometry."""
         cfg = self.config
         self.map, self.geometry = voxel_map, geometry
         self.analyzer = ImageAnalyzer(geometry, cfg.analysis)
         self.registrar = Registrar(geometry, self.map)
-        self.session = GuideSession(self.map, Planner(geometry, planner_config), cfg.session, clock=rospy.get_time)
+        self.session = session or GuideSession(self.map, Planner(geometry, planner_config), cfg.session,
+                                               clock=rospy.get_time)
         self.display = markers.GuideDisplay(self.frames, geometry)
 
-    def _initial_map(self) -> VoxelMap:
-        path = self.config.node.resume_map
-        if not path:
-            return VoxelMap(self.config.roi)
+    def _planner_for(self, roi: RoiConfig):
+        """roi_auto: the planner's workspace is the automatic region's footprint."""
+        return dataclasses.replace(self.config.planner, workspace_center=tuple(roi.center[:2]),
+                                   workspace_size=float(min(1.0, max(roi.size[:2]))))
+
+    # --- the session's state: saved as it goes, resumed after a restart -------------------------
+    def _resume(self, state: SessionState, path) -> None:
+        extras = state.extras
+        auto = bool(extras["roi_auto"])
+        planner_config = self._planner_for(RoiConfig.from_dict(state.roi)) if auto else self.config.planner
         try:
-            voxel_map = load_map(path)
-        except (OSError, ValueError, KeyError) as error:
-            rospy.logfatal(f"calculation_node: parameter 'node/resume_map' = {path!r}: {error}")
+            session = restore_session(state, Planner(self.geometry, planner_config), self.config.session,
+                                      roi=None if auto else self.config.roi, clock=rospy.get_time)
+        except (RoiMismatch, StateError, ValueError, KeyError) as error:
+            rospy.logfatal(f"calculation_node: cannot resume the session in {self.session_dir} from {path}: {error} "
+                           "(resume:=false starts a new one)")
             raise SystemExit(2) from error
-        if voxel_map.config != self.config.roi:
-            rospy.logwarn(f"resuming from {path}: its region of interest {voxel_map.config} "
-                          "replaces the configured one")
-        rospy.loginfo(f"resuming from {path}: coverage {100 * voxel_map.coverage():.1f} %")
-        return voxel_map
+        self._build_core(session.map, self.geometry, planner_config, session)
+        self.coverage_log = [tuple(entry) for entry in extras["coverage_log"]]
+        self.drops.update({reason: int(count) for reason, count in extras["drops"].items()
+                           if reason in self.drops})
+        self.images_registered = int(extras["images_registered"])
+        self.last_stamp = rospy.Time(nsecs=int(extras["last_stamp_ns"]))
+        self.before_refine = extras["before_refine"]
+        self.refine_targets = extras["refine_targets"]
+        self.resumed_from = str(path)
+        current = session.current
+        rospy.loginfo(f"resumed the session in {self.session_dir} from {path}: phase {session.phase.value}, "
+                      f"{len(session.records)} paths, " + (f"path {current.id} suggested, " if current else "")
+                      + f"coverage {100 * session.map.coverage():.1f} %, {self.images_registered} images")
+
+    def _save_state(self) -> None:
+        """A snapshot now (cheap); the store writes it on its own thread (atomically)."""
+        extras = {"coverage_log": self.coverage_log, "drops": dict(self.drops),
+                  "images_registered": self.images_registered, "last_stamp_ns": self.last_stamp.to_nsec(),
+                  "before_refine": self.before_refine, "refine_targets": self.refine_targets,
+                  "roi_auto": self.config.node.roi_auto}
+        self.store.save_async(snapshot(self.session, extras))
+
+    def _recover_from_recording(self) -> None:
+        """Register the images that came while the node was down (and after its last saved state)
+        from the session's recording, in order, before the live ones: nothing acquired is lost."""
+        since = self.last_stamp
+        tracking = TrackedTransforms(RECOVERY_CACHE, self.config.node.max_future, self.config.node.max_tf_gap)
+        recovered = []
+        for kind, message in recorded_inputs(self.session_dir, rospy.resolve_name("us/image"), since.to_sec()):
+            if kind == "image":
+                if message.header.stamp > since:
+                    recovered.append(message)
+                continue
+            for transform in message.transforms:
+                with contextlib.suppress(InvalidInput):       # counted by the node that received it
+                    tracking.add(transform, kind == "tf_static")
+        registered = self.images_registered
+        for message in sorted(recovered, key=lambda m: m.header.stamp):
+            if self.first_live_stamp is not None and message.header.stamp >= self.first_live_stamp:
+                break
+            try:
+                checked = self._check_image(message, None, tracking)
+            except InvalidInput as error:
+                self._drop(error.reason, f"recorded image: {error}")
+                continue
+            self._register(*checked, message.header.stamp, live=False)
+        self.images_recovered = self.images_registered - registered
+        if recovered:
+            rospy.loginfo(f"registered {self.images_recovered} of the {len(recovered)} images recorded since "
+                          f"{since.to_sec():.3f} (the last saved state) from the recording; the rest came live")
 
     def _save_map(self, path_id: int) -> None:
         folder = self.config.node.map_dir or (os.path.join(self.config.node.results_dir, "maps")
@@ -178,6 +260,8 @@ class CalculationNode:
                 self._drop("queue_full", "registration is behind; dropped the oldest image")
             self.images.append(QueuedImage(message, self.last_arrival))
             self.queued_bytes += size
+            if self.first_live_stamp is None:
+                self.first_live_stamp = message.header.stamp
 
     def _on_confirm(self, request) -> ConfirmPathResponse:
         pending = PendingConfirm(request.path_id)
@@ -225,11 +309,20 @@ class CalculationNode:
                 time.sleep(0.02)
         if rospy.is_shutdown():
             return
-        self._suggest(self.session.start())
+        if self.resumed_from:
+            self._continue()
+            self._recover_from_recording()
+        else:
+            self._suggest(self.session.start())
+        self._save_state()
         next_status = next_markers = next_pose = next_map = 0.0
+        next_save = time.monotonic() + self.config.node.save_period
         while not rospy.is_shutdown():
             worked = self._process_image()
             now = time.monotonic()
+            if now >= next_save:
+                self._save_state()
+                next_save = now + self.config.node.save_period
             if now >= next_pose:
                 self._track_pose()
                 next_pose = now + 0.05
@@ -245,65 +338,97 @@ class CalculationNode:
                 next_map = now + self.config.node.map_period
             if not worked:
                 time.sleep(0.005)
+        self._save_state()
+        if not self.store.flush(timeout=10.0):
+            rospy.logwarn(f"the last session state was not written within 10 s ({self.store.directory})")
+
+    def _continue(self) -> None:
+        """After a resume: the same suggestion again, or what the saved phase had still to do."""
+        if self.session.current is not None:
+            self._suggest(self.session.current)
+        elif self.session.phase == Phase.BLURRED:
+            path = self._start_blurred_phase()
+            if path is None:
+                self._finish()
+            else:
+                self._suggest(path)
+        elif self.session.phase == Phase.DONE:
+            self._finish()
+        else:
+            self._suggest(self.session.start())
 
     def _process_image(self) -> bool:
         """Register the oldest queued image if its pose is known; False when there was nothing to do."""
         if not self.images:
             return False
         queued = self.images[0]
-        message, stamp = queued.message, queued.message.header.stamp
         try:
-            if stamp <= self.last_stamp:
-                raise InvalidInput("out_of_order",
-                                   f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
-            if message.header.frame_id != self.frames.image:
-                raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
-            self._follow_geometry(message)
-            image = image_to_array(message, self.geometry.rows, self.geometry.columns)
-            pose = self._pose_at(stamp, queued.arrival)
-            if pose is None:
-                return False        # wait for tf a little longer
-            if not self.analyzer.has_contact(image):
-                raise InvalidInput("no_contact", "image is dark: the probe is not coupled to the skin")
+            checked = self._check_image(queued.message, queued.arrival)
         except InvalidInput as error:
             self._pop_image()
             self._drop(error.reason, str(error))
             return True
+        if checked is None:
+            return False            # wait for tf a little longer
         self._pop_image()
-        self._register(image, pose, stamp)
+        self._register(*checked, queued.message.header.stamp)
         return True
+
+    def _check_image(self, message: Image, arrival: float | None,
+                     recorded: TrackedTransforms | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(image, pose) of a message fit to register; None while its pose may still come; InvalidInput
+        with the reason it is not. ``recorded``: the recording's transforms (recovery), then the live ones."""
+        stamp = message.header.stamp
+        if stamp <= self.last_stamp:
+            raise InvalidInput("out_of_order", f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
+        if message.header.frame_id != self.frames.image:
+            raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
+        self._follow_geometry(message)
+        image = image_to_array(message, self.geometry.rows, self.geometry.columns)
+        pose = self._pose_at(stamp, arrival, recorded)
+        if pose is None:
+            return None
+        if not self.analyzer.has_contact(image):
+            raise InvalidInput("no_contact", "image is dark: the probe is not coupled to the skin")
+        return image, pose
 
     def _pop_image(self) -> None:
         with self.queue_lock:
             self.queued_bytes -= len(self.images.popleft().message.data)
 
-    def _register(self, image: np.ndarray, pose: np.ndarray, stamp: rospy.Time) -> None:
+    def _register(self, image: np.ndarray, pose: np.ndarray, stamp: rospy.Time, live: bool = True) -> None:
         self.last_stamp = stamp
         self.registrar.register(self.analyzer.analyze(image), pose)
         self.images_registered += 1
-        self.latencies.append((rospy.Time.now() - stamp).to_sec())
+        if live:
+            self.latencies.append((rospy.Time.now() - stamp).to_sec())
         t = stamp.to_sec()
         if not self.coverage_log or t - self.coverage_log[-1][0] >= COVERAGE_LOG_PERIOD:
             self.coverage_log.append((t, self.map.coverage()))
         if self.session.observe_pose(pose):
             self._complete("tracking")
 
-    def _lookup_pose(self, stamp: rospy.Time, arrival: float | None = None) -> np.ndarray | None:
+    def _lookup_pose(self, stamp: rospy.Time, arrival: float | None = None,
+                     recorded: TrackedTransforms | None = None) -> np.ndarray | None:
         """Probe pose in map at stamp + node/time_offset; None while it may still arrive: for at most
         node/tf_timeout after the image came and after its stamp, so no image holds up the others."""
         when = stamp + self.time_offset
-        try:
-            return self.tracking.lookup(self.frames.map, self.frames.probe, when)
-        except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
-            timeout = self.config.node.tf_timeout
-            waited = time.monotonic() - arrival if arrival is not None else 0.0
-            if (rospy.Time.now() - when).to_sec() < timeout and waited < timeout:
-                return None
-            raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {when.to_sec():.3f}: {error}")
+        lookups = ([recorded] if recorded is not None else []) + [self.tracking]
+        for tracking in lookups:
+            try:
+                return tracking.lookup(self.frames.map, self.frames.probe, when)
+            except (tf2_ros.LookupException, tf2_ros.ExtrapolationException, tf2_ros.ConnectivityException) as error:
+                failure = error
+        timeout = self.config.node.tf_timeout
+        waited = time.monotonic() - arrival if arrival is not None else 0.0
+        if recorded is None and (rospy.Time.now() - when).to_sec() < timeout and waited < timeout:
+            return None
+        raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {when.to_sec():.3f}: {failure}")
 
-    def _pose_at(self, stamp: rospy.Time, arrival: float) -> np.ndarray | None:
+    def _pose_at(self, stamp: rospy.Time, arrival: float | None,
+                 recorded: TrackedTransforms | None = None) -> np.ndarray | None:
         """Probe pose in map for an image stamp; None while it may still arrive; InvalidInput when not."""
-        pose = self._lookup_pose(stamp, arrival)
+        pose = self._lookup_pose(stamp, arrival, recorded)
         if pose is None:
             return None
         lo = self.map.origin
@@ -383,8 +508,7 @@ class CalculationNode:
         poses = [pose for pose, g in found if g == geometry]
         roi = sweep_roi(poses, geometry, self.config.roi.voxel_size, node.roi_auto_margin,
                         self.config.roi.priority_boxes)
-        planner = dataclasses.replace(self.config.planner, workspace_center=roi.center[:2],
-                                      workspace_size=float(min(1.0, max(roi.size[:2]))))
+        planner = self._planner_for(roi)
         rospy.loginfo(f"roi_auto: region of interest around {len(poses)} frames: centre "
                       f"{np.round(roi.center, 4).tolist()} m, size {np.round(roi.size, 4).tolist()} m")
         self._build_core(VoxelMap(roi), geometry, planner)
@@ -410,6 +534,7 @@ class CalculationNode:
             self._suggest(path)
         elif self.session.phase == Phase.DONE:
             self._finish()
+        self._save_state()
 
     def _start_blurred_phase(self):
         counts = self.map.counts()
@@ -471,7 +596,7 @@ class CalculationNode:
                              voxels_unknown=counts["unknown"], voxels_background=counts["background"],
                              voxels_inclusion=counts["inclusion"], voxels_obstacle=counts["obstacle"],
                              voxels_blurred=counts["blurred"], voxels_weak=counts["weak"],
-                             images_registered=self.images_registered,
+                             images_registered=self.images_registered, last_image_stamp=self.last_stamp,
                              paths_suggested=len(self.session.records),
                              paths_completed=sum(r.completed_at is not None for r in self.session.records),
                              drop_reasons=list(self.drops), drop_counts=list(self.drops.values()),
@@ -479,6 +604,7 @@ class CalculationNode:
                              latency_median=float(np.median(self.latencies)) if self.latencies else 0.0,
                              latency_p99=float(np.percentile(self.latencies, 99)) if self.latencies else 0.0)
         status.header.stamp = rospy.Time.now()
+        status.session_dir, status.resumed_from = self.session_dir, self.resumed_from
         current = self.session.current
         if current is not None:
             status.current_path_id = current.id

@@ -30,7 +30,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--voxel-size", type=float, default=0.002, help="m (default 0.002)")
     parser.add_argument("--seed", type=int, default=0, help="operator noise seed")
     parser.add_argument("--timeout", type=float, default=570.0, help="give up after this many seconds")
-    parser.add_argument("--record", action="store_true", help="also record a rosbag into the results folder")
+    parser.add_argument("--no-record", action="store_true",
+                        help="do not record the session's inputs (by default into <results>/sessions/…)")
     args = parser.parse_args(argv)
 
     os.makedirs(args.results, exist_ok=True)
@@ -38,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_HOME", os.path.join(args.results, "ros_home"))
     command = ["roslaunch", "--wait", "freehand_us_guide", "guide.launch", "rviz:=false",
                f"voxel_size:={args.voxel_size}", f"seed:={args.seed}", f"results_dir:={args.results}",
-               f"record:={'true' if args.record else 'false'}", f"bag_prefix:={os.path.join(args.results, 'session')}"]
+               f"record:={'false' if args.no_record else 'true'}", f"sessions:={os.path.join(args.results, 'sessions')}"]
     log_path = os.path.join(args.results, "launch.log")
     print(f"demo: starting the simulated session (voxel {args.voxel_size * 1000:.0f} mm, seed {args.seed}); "
           f"ROS log in {log_path}", flush=True)

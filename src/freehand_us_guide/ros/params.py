@@ -29,7 +29,6 @@ class CalculationNodeConfig:
     estimator_timeout: float = 2.0
     results_dir: str = ""            # where summary.json and the coverage plot go when DONE
     map_dir: str = ""                # voxel map snapshots after each path ("": results_dir/maps, or none)
-    resume_map: str = ""             # start from this snapshot (.npz) instead of an empty map
     time_offset: float = 0.0         # s, the pose is looked up at image stamp + time_offset
     roi_auto: bool = False           # place the region of interest around the first frames' sweep
     roi_auto_frames: int = 300       # frames that decide the automatic region of interest

@@ -8,7 +8,7 @@ set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 
 find_package(catkin REQUIRED COMPONENTS
-  geometry_msgs message_generation pcl_conversions roscpp rospy sensor_msgs std_msgs std_srvs
+  dynamic_reconfigure geometry_msgs message_generation pcl_conversions roscpp rospy sensor_msgs std_msgs std_srvs
   tf2_eigen tf2_ros visualization_msgs)
 find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree)  # what src/ and include/ include (test_package_xml)
 find_package(Eigen3 REQUIRED)
@@ -18,11 +18,12 @@ catkin_python_setup()
 add_message_files(FILES GuideStatus.msg ScanPath.msg)
 add_service_files(FILES ConfirmPath.srv EstimateScanPlane.srv)
 generate_messages(DEPENDENCIES geometry_msgs std_msgs)
+generate_dynamic_reconfigure_options(cfg/Analysis.cfg cfg/Session.cfg)   # calculation_node's live tuning
 
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES scan_plane_estimator
-  CATKIN_DEPENDS geometry_msgs message_runtime pcl_conversions roscpp rospy sensor_msgs std_msgs
+  CATKIN_DEPENDS dynamic_reconfigure geometry_msgs message_runtime pcl_conversions roscpp rospy sensor_msgs std_msgs
                  std_srvs tf2_eigen tf2_ros visualization_msgs
   DEPENDS EIGEN3 PCL)
 
@@ -83,4 +84,5 @@ if(CATKIN_ENABLE_TESTING)
   add_rostest(test/video_source.test)
   add_rostest(test/time_offset.test)
   add_rostest(test/durability.test)
+  add_rostest(test/interfaces.test)
 endif()

@@ -23,7 +23,9 @@ APT_PACKAGES := \
   python3-numpy python3-scipy python3-numba python3-yaml python3-opencv python3-nibabel \
   python3-matplotlib python3-pil python3-pytest python3-nose python3-flake8 catkin-lint \
   rviz xvfb xauth x11-utils imagemagick libgl1-mesa-dri \
-  python3-diagnostic-msgs python3-rosgraph-msgs python3-crcmod python3-venv python3-pip
+  python3-diagnostic-msgs python3-rosgraph-msgs python3-crcmod python3-venv python3-pip \
+  python3-dynamic-reconfigure libdynamic-reconfigure-config-init-mutex-dev python3-nav-msgs \
+  python3-interactive-markers
 # PyPI-only: pyigtl (OpenIGTLink) in ./.venv, which sees the Debian packages above (numpy, crcmod).
 VENV := $(CURDIR)/.venv
 PIP_PACKAGES := pyigtl==0.3.4

@@ -32,9 +32,12 @@
   <depend>tf2_ros</depend>
   <depend>tf2_eigen</depend>
   <depend>pcl_conversions</depend>
+  <depend>dynamic_reconfigure</depend>  <!-- calculation_node's analysis and session thresholds, live -->
 
   <!-- Python imports, subprocesses and launch-file nodes; test/test_package_xml.py checks them -->
   <exec_depend>tf2_py</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>interactive_markers</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>rosbag</exec_depend>
   <exec_depend>genpy</exec_depend>

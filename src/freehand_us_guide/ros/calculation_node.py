@@ -8,6 +8,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import functools
 import os
 import threading
 import time
@@ -15,11 +16,16 @@ import time
 import numpy as np
 import rospy
 import tf2_ros
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from dynamic_reconfigure.server import Server as TuningServer
 from geometry_msgs.msg import Point
+from interactive_markers.interactive_marker_server import InteractiveMarkerServer
+from nav_msgs.msg import Path
 from sensor_msgs.msg import Image, PointCloud2
 from tf2_msgs.msg import TFMessage
-from visualization_msgs.msg import MarkerArray
+from visualization_msgs.msg import InteractiveMarkerFeedback, MarkerArray
 
+from freehand_us_guide.cfg import AnalysisConfig as AnalysisTuning, SessionConfig as SessionTuning
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 from freehand_us_guide.srv import ConfirmPath, ConfirmPathResponse, EstimateScanPlane, EstimateScanPlaneRequest
 
@@ -37,8 +43,8 @@ from ..session import GuideSession, Phase
 from ..summary import write_summary
 from ..voxel_map import RoiConfig, VoxelMap
 from . import markers
-from .conversions import (InvalidInput, image_to_array, labelled_cloud, pose_to_matrix, points_to_cloud,
-                          scan_path_to_msg)
+from .conversions import (InvalidInput, diagnostics, image_to_array, labelled_cloud, pose_to_matrix,
+                          points_to_cloud, scan_path_to_msg, scan_path_to_path)
 from .bag_io import recorded_inputs
 from .params import CalculationNodeConfig, calculation_config, read_config, read_probe_setup
 from .tracking import TrackedTransforms
@@ -50,6 +56,11 @@ TF_CACHE = 120.0          # s of transforms kept: images may queue behind a plan
 RECOVERY_CACHE = 24 * 3600.0  # s of recorded transforms a recovery may span
 LATENCY_WINDOW = 1000     # registrations the status's latency figures are taken over
 COVERAGE_LOG_PERIOD = 0.1  # s of image time between coverage log entries (a long session's log stays small)
+DIAGNOSTICS_PERIOD = 1.0  # s between /diagnostics messages
+# What dynamic_reconfigure may change while the node runs (cfg/Analysis.cfg, cfg/Session.cfg).
+TUNABLE = {"analysis": ("signal_level", "shadow_level", "shadow_rest", "shadow_echoes", "shadow_length",
+                        "obstacle_level", "inclusion_contrast", "inclusion_mean_contrast", "contact_min_mean"),
+           "session": ("coverage_threshold", "max_paths", "auto_complete")}
 
 
 @dataclasses.dataclass
@@ -142,7 +153,14 @@ class CalculationNode:
         self.marker_pub = rospy.Publisher("guide/markers", MarkerArray, queue_size=2)
         self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
         self.voxel_map_pub = rospy.Publisher("guide/voxel_map", PointCloud2, queue_size=1)
+        self.plan_pub = rospy.Publisher("guide/path", Path, queue_size=1, latch=True)
+        self.diagnostics_pub = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=2)
         rospy.Service("guide/confirm_path", ConfirmPath, self._on_confirm)
+        # "Path done" in RViz: a button at the suggested path, clicked = a confirm naming that path.
+        self.done_button = InteractiveMarkerServer("guide/path_done")
+        self.tuning: collections.deque[tuple[str, object]] = collections.deque()
+        self.tuning_servers = [TuningServer(kind, functools.partial(self._on_tuning, section), namespace=f"~{section}")
+                               for section, kind in (("analysis", AnalysisTuning), ("session", SessionTuning))]
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
 
     def _build_core(self, voxel_map: VoxelMap, geometry: ImageGeometry, planner_config,
@@ -298,6 +316,39 @@ class CalculationNode:
             self._drop("stale_confirm", reason)
             pending.answer(False, reason, current.id if current is not None else 0)
 
+    def _on_tuning(self, section: str, values, _level: int):
+        """dynamic_reconfigure: a change valid with the rest of the config is queued for the main
+        loop (the next image, the next planning); otherwise the values in force are kept."""
+        current = getattr(self.config, section)
+        try:
+            changed = dataclasses.replace(current, **{name: values[name] for name in TUNABLE[section]})
+            changed.validate()
+        except ValueError as error:
+            rospy.logwarn(f"dynamic_reconfigure of ~{section} refused: {error}")
+            for name in TUNABLE[section]:
+                values[name] = getattr(current, name)
+            return values
+        self.tuning.append((section, changed))
+        return values
+
+    def _apply_tuning(self) -> None:
+        while self.tuning:
+            section, changed = self.tuning.popleft()
+            if changed == getattr(self.config, section):
+                continue
+            self.config = dataclasses.replace(self.config, **{section: changed})
+            if section == "analysis" and self.session is not None:
+                self.analyzer = ImageAnalyzer(self.geometry, changed)
+            elif section == "session" and self.session is not None:
+                self.session.config = changed
+            tuned = ", ".join(f"{name} {getattr(changed, name)}" for name in TUNABLE[section])
+            rospy.loginfo(f"~{section} tuned: {tuned}")
+
+    def _on_done_button(self, feedback: InteractiveMarkerFeedback) -> None:
+        if feedback.event_type == InteractiveMarkerFeedback.BUTTON_CLICK and feedback.marker_name.startswith("path_"):
+            with contextlib.suppress(ValueError):
+                self.confirms.append(PendingConfirm(int(feedback.marker_name[len("path_"):])))
+
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] += 1
         rospy.logwarn_throttle(2.0, f"dropped input ({reason}): {detail}")
@@ -315,7 +366,7 @@ class CalculationNode:
         else:
             self._suggest(self.session.start())
         self._save_state()
-        next_status = next_markers = next_pose = next_map = 0.0
+        next_status = next_markers = next_pose = next_map = next_diagnostics = 0.0
         next_save = time.monotonic() + self.config.node.save_period
         while not rospy.is_shutdown():
             worked = self._process_image()
@@ -327,6 +378,10 @@ class CalculationNode:
                 self._track_pose()
                 next_pose = now + 0.05
             self._answer_confirms()
+            self._apply_tuning()
+            if now >= next_diagnostics:
+                self._publish_diagnostics()
+                next_diagnostics = now + DIAGNOSTICS_PERIOD
             if now >= next_status:
                 self._publish_status()
                 next_status = now + 1.0 / self.config.node.status_rate
@@ -517,7 +572,12 @@ class CalculationNode:
 
     # --- guidance ------------------------------------------------------------------------------
     def _suggest(self, path) -> None:
-        self.path_pub.publish(scan_path_to_msg(path, self.frames.map, rospy.Time.now()))
+        now = rospy.Time.now()
+        self.path_pub.publish(scan_path_to_msg(path, self.frames.map, now))
+        self.plan_pub.publish(scan_path_to_path(path, self.frames.map, now))
+        self.done_button.clear()
+        self.done_button.insert(markers.done_button(path, self.frames.map), self._on_done_button)
+        self.done_button.applyChanges()
         rospy.loginfo(f"path {path.id} ({path.kind.name}): {path.description}; expected gain "
                       f"{path.expected_gain:.0f} voxels; coverage {100 * self.map.coverage():.1f} %")
 
@@ -569,6 +629,8 @@ class CalculationNode:
         return self.session.start_refine(groups, [float(c) for c in counts])
 
     def _finish(self) -> None:
+        self.done_button.clear()
+        self.done_button.applyChanges()
         counts = self.map.counts()
         rospy.loginfo(f"session DONE: coverage {100 * self.map.coverage():.1f} %, {counts['blurred']} blurred "
                       f"and {counts['weak']} weak voxels")
@@ -613,6 +675,23 @@ class CalculationNode:
         else:
             status.next_action = "done" if self.session.phase == Phase.DONE else "planning"
         self.status_pub.publish(status)
+
+    def _publish_diagnostics(self) -> None:
+        """Node health for rqt_robot_monitor and the like: a warning while registration falls behind."""
+        queued = len(self.images)
+        p99 = float(np.percentile(self.latencies, 99)) if self.latencies else 0.0
+        behind = queued > self.config.node.queue_size // 2 or self.queued_bytes > self.config.node.queue_bytes // 2
+        level = DiagnosticStatus.WARN if behind or p99 > 1.0 else DiagnosticStatus.OK
+        message = ("registration is behind" if behind else "registration latency p99 over 1 s" if p99 > 1.0
+                   else "registering")
+        values = {"phase": self.session.phase.value if self.session else "waiting for the region of interest",
+                  "coverage": f"{self.map.coverage():.4f}" if self.map is not None else "0",
+                  "images_registered": self.images_registered, "images_queued": queued,
+                  "bytes_queued": self.queued_bytes, "latency_p99_s": f"{p99:.4f}",
+                  "session_dir": self.session_dir, "resumed_from": self.resumed_from,
+                  **{f"dropped_{reason}": count for reason, count in self.drops.items()}}
+        self.diagnostics_pub.publish(diagnostics(f"calculation_node: {rospy.get_name()}", level, message, values,
+                                                 rospy.Time.now()))
 
     def _publish_voxel_map(self) -> None:
         """Known voxels' centres with their label (1 background, 2 inclusion, 3 obstacle, 4 blurred,

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, Pose, Quaternion, Transform, TransformStamped, Vector3
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Transform, TransformStamped, Vector3
+from nav_msgs.msg import Path
 from sensor_msgs.msg import Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
@@ -143,6 +144,12 @@ def scan_path_to_msg(path: ScanPath, frame_id: str, stamp) -> ScanPathMsg:
     return ScanPathMsg(header=Header(stamp=stamp, frame_id=frame_id), id=path.id, kind=int(path.kind),
                        poses=[matrix_to_pose(p) for p in path.poses], anchor=matrix_to_pose(path.anchor),
                        expected_gain=float(path.expected_gain), description=path.description)
+
+
+def scan_path_to_path(path: ScanPath, frame_id: str, stamp) -> Path:
+    """The path's probe poses as nav_msgs/Path, for tools that draw or follow a standard path."""
+    header = Header(stamp=stamp, frame_id=frame_id)
+    return Path(header=header, poses=[PoseStamped(header=header, pose=matrix_to_pose(p)) for p in path.poses])
 
 
 def msg_to_scan_path(message: ScanPathMsg) -> ScanPath:

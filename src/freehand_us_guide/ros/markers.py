@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from std_msgs.msg import ColorRGBA, Header
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import InteractiveMarker, InteractiveMarkerControl, Marker, MarkerArray
 
 from .. import voxel_state
 from ..geometry import ImageGeometry, quaternion_from_matrix
@@ -377,6 +377,23 @@ class GuideDisplay:
 
 # RViz 1 renders marker text with glyphs of Latin-1 only (° and ± are in it, the minus sign is not).
 _LATIN1_FOR = str.maketrans({"−": "-", "–": "-", "→": "->"})
+
+
+DONE_BUTTON_HEIGHT = 0.06   # m above the path's anchor, clear of the probe mesh
+
+
+def done_button(path: ScanPath, frame: str) -> InteractiveMarker:
+    """RViz's "path done" control: a button over the suggested path; a click confirms that path
+    (named ``path_<id>``, so a click on a button already replaced cannot confirm the next one)."""
+    button = InteractiveMarker(name=f"path_{path.id}", description=f"path {path.id} done",
+                               scale=0.05)
+    button.header.frame_id = frame
+    button.pose = _at(path.anchor[:3, 3] + [0.0, 0.0, DONE_BUTTON_HEIGHT])
+    sphere = Marker(type=Marker.SPHERE, scale=Vector3(0.02, 0.02, 0.02), color=ColorRGBA(0.1, 0.8, 0.2, 0.9))
+    button.controls.append(InteractiveMarkerControl(interaction_mode=InteractiveMarkerControl.BUTTON,
+                                                    always_visible=True, markers=[sphere],
+                                                    name="done"))
+    return button
 
 
 def displayable(text: str) -> str:

@@ -1,4 +1,6 @@
 # igtl_bridge parameters (docs/hardware.md); host and port come from guide.launch igtl_host/igtl_port.
+# Checked at start (IgtlBridgeConfig): a wrong type, an unknown key or a value out of range stops
+# the node with one line naming it.
 image_matrix: probe            # probe: the IMAGE matrix is ImageToProbe (PlusServer EmbeddedTransformToFrame="Probe");
                                # reference: it is ImageToReference (the image plane's pose)
 tracker_transform: ProbeToReference   # TRANSFORM device name of the probe pose (image_matrix: probe)

@@ -24,6 +24,7 @@ import collections
 import socket
 import threading
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import rospy
@@ -32,13 +33,15 @@ from sensor_msgs.msg import Image, PointCloud2
 
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 
+from ..config import from_mapping
 from ..geometry import ImageGeometry, invert_pose
 from ..io.igtl_stream import Closed, StreamError, read_message
 from ..io.plus import read_plus_config
 from ..io.tracked_frames import affine_image_pose
+from ..validation import check_range
 from .conversions import array_to_image, diagnostics, pose_to_matrix
-from .params import read_probe_setup
-from .sources import PoseSink, announce_geometry, fatal, param, pose_param
+from .params import read_config, read_probe_setup
+from .sources import PoseSink, ReferenceToMap, announce_geometry, fatal
 from .venv import import_from_venv
 
 MM = 1e-3
@@ -54,6 +57,46 @@ def ascii_text(text: str) -> str:
     return text.translate(_ASCII).encode("ascii", "replace").decode("ascii")
 
 
+@dataclass(frozen=True)
+class IgtlBridgeConfig:
+    """igtl_bridge's private parameters (config/igtl_bridge.yaml; guide.launch sets host, port and
+    plus_config)."""
+
+    host: str = "127.0.0.1"
+    port: int = 18944
+    image_matrix: str = "probe"                 # probe: ImageToProbe; reference: ImageToReference
+    tracker_transform: str = "ProbeToReference"  # TRANSFORM device name of the probe pose
+    image_devices: tuple[str, ...] = ()         # IMAGE device names taken; (): all
+    time_offset: float = 0.0                    # s added to each image's timestamp
+    restamp: bool = False                       # stamp on arrival instead of the sender's timestamp
+    max_message_size: int = 64 * 2 ** 20        # bytes of a message body at most
+    stall_timeout: float = 2.0                  # s without a byte mid-message
+    reconnect_min: float = 0.1                  # s, first reconnection delay; doubles up to reconnect_max
+    reconnect_max: float = 5.0
+    send_guidance: bool = True                  # send the suggested pose, next action and map back
+    map_period: float = 5.0                     # s between GuideMap labelmaps (0: never)
+    plus_config: str = ""                       # PLUS device set with the ImageToProbe calibration
+    reference_to_map: ReferenceToMap = field(default_factory=ReferenceToMap)
+
+    def validate(self) -> None:
+        check_range("port", self.port, 1, 65535)
+        if self.image_matrix not in ("probe", "reference"):
+            raise ValueError(f"parameter 'image_matrix' = {self.image_matrix!r} must be 'probe' (the IMAGE matrix "
+                             "is ImageToProbe) or 'reference' (ImageToReference)")
+        check_range("time_offset", self.time_offset, -5.0, 5.0)
+        check_range("max_message_size", self.max_message_size, 1024, 2 ** 30)
+        check_range("stall_timeout", self.stall_timeout, 0.05, 60.0)
+        check_range("reconnect_min", self.reconnect_min, 0.01, 10.0)
+        check_range("reconnect_max", self.reconnect_max, self.reconnect_min, 60.0)
+        check_range("map_period", self.map_period, 0.0, 600.0)
+        self.reference_to_map.check("reference_to_map")
+
+
+def igtl_bridge_config(params) -> IgtlBridgeConfig:
+    """IgtlBridgeConfig from the node's private parameters (a plain mapping, testable without ROS)."""
+    return from_mapping(IgtlBridgeConfig, params, "~")
+
+
 class IgtlBridge:
     def __init__(self):
         try:
@@ -62,32 +105,29 @@ class IgtlBridge:
             fatal(str(error))
         from pyigtl import messages
         self.messages = messages
-        self.host = param("host", "127.0.0.1")
-        self.port = param("port", 18944, 1, 65535)
-        self.image_matrix = param("image_matrix", "probe")
-        if self.image_matrix not in ("probe", "reference"):
-            fatal(f"parameter '~image_matrix' = {self.image_matrix!r} must be 'probe' (the IMAGE matrix is "
-                  "ImageToProbe) or 'reference' (ImageToReference)")
-        self.tracker_transform = param("tracker_transform", "ProbeToReference")
-        self.image_devices = tuple(rospy.get_param("~image_devices", []))
-        self.time_offset = param("time_offset", 0.0, -5.0, 5.0)
-        self.restamp = param("restamp", False)
-        self.max_body = param("max_message_size", 64 * 2 ** 20, 1024, 2 ** 30)
-        self.stall_timeout = param("stall_timeout", 2.0, 0.05, 60.0)
-        self.reconnect_min = param("reconnect_min", 0.1, 0.01, 10.0)
-        self.reconnect_max = param("reconnect_max", 5.0, self.reconnect_min, 60.0)
-        self.send_guidance = param("send_guidance", True)
-        self.map_period = param("map_period", 5.0, 0.0, 600.0)
+        config = read_config(igtl_bridge_config)
+        self.host = config.host
+        self.port = config.port
+        self.image_matrix = config.image_matrix
+        self.tracker_transform = config.tracker_transform
+        self.image_devices = config.image_devices
+        self.time_offset = config.time_offset
+        self.restamp = config.restamp
+        self.max_body = config.max_message_size
+        self.stall_timeout = config.stall_timeout
+        self.reconnect_min = config.reconnect_min
+        self.reconnect_max = config.reconnect_max
+        self.send_guidance = config.send_guidance
+        self.map_period = config.map_period
         self.next_map = 0.0
         self.maps_sent = 0
         self.setup = read_probe_setup()
-        self.sink = PoseSink(self.setup, pose_param("reference_to_map"))
+        self.sink = PoseSink(self.setup, config.reference_to_map.matrix())
         self.map_to_reference = invert_pose(self.sink.reference_to_map)
         self.calibration = None            # product probe pose in the tracked Probe frame (m)
         self.fixed_geometry: ImageGeometry | None = None
-        plus_config = param("plus_config", "")
-        if plus_config:
-            self._calibration_from_plus(plus_config)
+        if config.plus_config:
+            self._calibration_from_plus(config.plus_config)
         self.geometry: ImageGeometry | None = None
         self.pending = collections.deque(maxlen=500)   # tracker poses before the calibration is known
         self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
@@ -113,7 +153,7 @@ class IgtlBridge:
             config = read_plus_config(path)
             image_to_probe = config.coordinate_definitions[(config.image_frame, "Probe")]
         except (OSError, ValueError, KeyError) as error:
-            fatal(f"parameter '~plus_config' = {path!r}: no ImageToProbe calibration ({error})")
+            fatal(f"parameter 'plus_config' = {path!r}: no ImageToProbe calibration ({error})")
         self.plus_image_to_probe = image_to_probe
         self.calibration_source = "plus_config"
 

@@ -16,16 +16,51 @@ from __future__ import annotations
 import os
 import threading
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import rospy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 
+from ..config import from_mapping
 from ..io.tracked_frames import plus_tracked_frames
+from ..validation import check_range
 from .conversions import array_to_image
-from .params import read_probe_setup
-from .sources import PoseSink, announce_geometry, fatal, level_rotation, param, pose_param
+from .params import read_config, read_probe_setup
+from .sources import PoseSink, ReferenceToMap, announce_geometry, fatal, level_rotation
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """replay's private parameters (guide.launch sets file, plus_config, rate and loop)."""
+
+    file: str = ""                              # a PLUS sequence (.igs.mha, .mha) or a rosbag (.bag); required
+    plus_config: str = ""                       # PLUS device set with the ImageToProbe calibration
+    rate: float = 1.0                           # timing factor
+    loop: bool = False                          # start over at the end (stamps keep increasing)
+    clock: bool = True                          # publish /clock and stamp with the recorded time
+    level: bool = True                          # PLUS: turn the mean probe handle axis up
+    start_delay: float = 0.5                    # s after the subscribers are there
+    start_timeout: float = 30.0                 # s to wait for wait_for_node
+    wait_for_node: str = "calculation_node"     # the node whose subscription starts the replay ("": anyone)
+    file_timeout: float = 0.0                   # s to wait for the file to appear
+    bag_image_topic: str = "/us/image"          # a rosbag's image topic
+    reference_to_map: ReferenceToMap = field(default_factory=ReferenceToMap)
+
+    def validate(self) -> None:
+        if not self.file:
+            raise ValueError("parameter 'file' is required: a PLUS sequence (.igs.mha, .mha) or a rosbag (.bag)")
+        check_range("rate", self.rate, 0.01, 100.0)
+        check_range("start_delay", self.start_delay, 0.0, 60.0)
+        check_range("start_timeout", self.start_timeout, 0.0, 600.0)
+        check_range("file_timeout", self.file_timeout, 0.0, 600.0)
+        self.reference_to_map.check("reference_to_map")
+
+
+def replay_config(params) -> ReplayConfig:
+    """ReplayConfig from the node's private parameters (a plain mapping, testable without ROS)."""
+    return from_mapping(ReplayConfig, params, "~")
 
 
 class ClockPublisher:
@@ -56,21 +91,19 @@ class ClockPublisher:
 
 class Replay:
     def __init__(self):
-        self.file = param("file", "")
-        if not self.file:
-            fatal("parameter '~file' is required: a PLUS sequence (.igs.mha, .mha) or a rosbag (.bag)")
-        self.rate = param("rate", 1.0, 0.01, 100.0)
-        self.loop = param("loop", False)
-        self.clock = param("clock", True)
-        self.start_delay = param("start_delay", 0.5, 0.0, 60.0)
-        self.start_timeout = param("start_timeout", 30.0, 0.0, 600.0)
-        self.wait_for_node = param("wait_for_node", "calculation_node")
-        file_timeout = param("file_timeout", 0.0, 0.0, 600.0)   # s to wait for the file to appear
-        deadline = time.monotonic() + file_timeout
+        self.config = config = read_config(replay_config)
+        self.file = config.file
+        self.rate = config.rate
+        self.loop = config.loop
+        self.clock = config.clock
+        self.start_delay = config.start_delay
+        self.start_timeout = config.start_timeout
+        self.wait_for_node = config.wait_for_node
+        deadline = time.monotonic() + config.file_timeout
         while not os.path.exists(self.file) and time.monotonic() < deadline and not rospy.is_shutdown():
             time.sleep(0.1)
         if not os.path.exists(self.file):
-            fatal(f"parameter '~file' = {self.file!r}: no such file")
+            fatal(f"parameter 'file' = {self.file!r}: no such file")
         self.published = 0
         self.skipped = 0
         self.image_pub = rospy.Publisher("us/image", Image, queue_size=100)
@@ -78,7 +111,7 @@ class Replay:
     # --- PLUS ----------------------------------------------------------------------------------
     def load_plus(self):
         setup = read_probe_setup()
-        plus_config = param("plus_config", "")
+        plus_config = self.config.plus_config
         try:
             frames = plus_tracked_frames(self.file, plus_config or None,
                                          spacing=(setup.image.spacing_u, setup.image.spacing_v))
@@ -90,8 +123,8 @@ class Replay:
         valid = frames.valid
         if not valid.any():
             fatal(f"'{self.file}': no frame has a valid transform")
-        reference_to_map = pose_param("reference_to_map")
-        if param("level", True):
+        reference_to_map = self.config.reference_to_map.matrix()
+        if self.config.level:
             reference_to_map = level_rotation(frames.poses[valid]) @ reference_to_map
         rospy.loginfo(f"replay: {self.file}: {len(valid)} frames ({int(valid.sum())} tracked), "
                       f"{frames.stamps[-1] - frames.stamps[0]:.2f} s; reference → map "
@@ -140,7 +173,7 @@ class Replay:
     def play_bag(self) -> None:
         import rosbag
         from tf2_msgs.msg import TFMessage
-        image_topic = param("bag_image_topic", "/us/image")
+        image_topic = self.config.bag_image_topic
         tf_pub = rospy.Publisher("/tf", TFMessage, queue_size=100)
         static_pub = rospy.Publisher("/tf_static", TFMessage, queue_size=10, latch=True)
         try:

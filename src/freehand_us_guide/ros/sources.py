@@ -1,5 +1,10 @@
-"""What every image source node shares: its parameters, the image geometry it announces, and the
-tracked pose it puts on tf in the product's frames.
+"""What every image source node shares: the pose parameter ``reference_to_map``, the image
+geometry it announces, and the tracked pose it puts on tf in the product's frames.
+
+Each source node reads its private parameters into a dataclass of its own (``IgtlBridgeConfig``,
+``ReplayConfig``, ``VideoSourceConfig``, ``TcpStreamConfig``) with config.from_mapping through
+ros/params.read_config: a value of the wrong type or shape, or an unknown key, is one line naming
+the parameter and exit 2, and the ranges are the dataclass's ``validate()``.
 
 A source knows the image plane's pose in its tracker's reference frame (PLUS ImageToReference,
 an OpenIGTLink IMAGE matrix, or ProbeToReference with a calibration). The product's tree is
@@ -8,6 +13,8 @@ so a source publishes map → camera_link = reference_to_map · P · mount⁻¹,
 exactly at the image plane's pose P (README "Frames"; docs/hardware.md).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import rospy
@@ -20,50 +27,29 @@ from .conversions import matrix_to_transform
 from .params import read_probe_setup
 
 
-class ParameterError(ValueError):
-    pass
+@dataclass(frozen=True)
+class ReferenceToMap:
+    """``reference_to_map``: map ← the source's reference frame (REP-103: make map z up)."""
 
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)   # m
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)           # rad: roll, pitch, yaw
 
-def param(name: str, default, low=None, high=None, kind=None):
-    """A private parameter, checked against [low, high]; on a bad value log it and exit."""
-    value = rospy.get_param("~" + name, default)
-    try:
-        if kind is bool or isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise ValueError(f"parameter '~{name}' = {value!r} must be true or false")
-        elif kind is str or isinstance(default, str):
-            value = str(value)
-        elif isinstance(default, (int, float)) and not isinstance(default, bool):
-            try:
-                value = type(default)(value) if kind is None else kind(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"parameter '~{name}' = {value!r} is not a number") from None
-            if low is not None:
-                check_range("~" + name, value, low, high)
-    except ValueError as error:
-        fatal(str(error))
-    return value
+    def check(self, name: str) -> None:
+        """Ranges, named as the parameter ``name`` the pose was read from."""
+        for axis, value in zip("xyz", self.translation):
+            check_range(f"{name}/translation/{axis}", value, -100.0, 100.0)
+        for axis, value in zip(("roll", "pitch", "yaw"), self.rpy):
+            check_range(f"{name}/rpy/{axis}", value, -np.pi, np.pi)
+
+    def matrix(self) -> np.ndarray:
+        roll, pitch, yaw = self.rpy
+        return make_pose(rot_z(yaw) @ rot_y(pitch) @ rot_x(roll), self.translation)
 
 
 def fatal(message: str) -> None:
+    """Log ``message`` (one line, naming what is wrong) and exit 2, as ros/params.read_config does."""
     rospy.logfatal(f"{rospy.get_name()}: {message}")
     raise SystemExit(2)
-
-
-def pose_param(name: str) -> np.ndarray:
-    """``~name/translation`` (m) and ``~name/rpy`` (rad) as a 4 × 4 pose; identity by default."""
-    translation = rospy.get_param(f"~{name}/translation", [0.0, 0.0, 0.0])
-    rpy = rospy.get_param(f"~{name}/rpy", [0.0, 0.0, 0.0])
-    try:
-        translation = np.asarray(translation, dtype=float).reshape(3)
-        rpy = np.asarray(rpy, dtype=float).reshape(3)
-        for axis, value in zip("xyz", translation):
-            check_range(f"~{name}/translation/{axis}", float(value), -100.0, 100.0)
-        for axis, value in zip(("roll", "pitch", "yaw"), rpy):
-            check_range(f"~{name}/rpy/{axis}", float(value), -np.pi, np.pi)
-    except (TypeError, ValueError) as error:
-        fatal(f"parameter '~{name}': {error} (translation: 3 numbers in m, rpy: 3 angles in rad)")
-    return make_pose(rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0]), translation)
 
 
 def level_rotation(probe_poses: np.ndarray) -> np.ndarray:

@@ -13,16 +13,19 @@ from __future__ import annotations
 import collections
 import socket
 import threading
+from dataclasses import dataclass
 
 import rospy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import Image
 
+from ..config import from_mapping
 from ..geometry import ImageGeometry
 from ..io.tcp_frames import HEADER_SIZE, FrameError, decode_header, decode_pixels
+from ..validation import check_range
 from .conversions import array_to_image, diagnostics
-from .params import read_probe_setup
-from .sources import announce_geometry, param
+from .params import read_config, read_probe_setup
+from .sources import announce_geometry
 
 DROP_REASONS = ("truncated", "stalled", "bad_header", "bad_size", "oversize", "too_many_senders")
 
@@ -31,16 +34,45 @@ class Stalled(Exception):
     pass
 
 
+@dataclass(frozen=True)
+class TcpStreamConfig:
+    """tcp_stream's private parameters (guide.launch sets host and port)."""
+
+    host: str = "127.0.0.1"             # address to listen on (0.0.0.0: every interface)
+    port: int = 18950
+    max_rows: int = 4096                # a frame of more rows or columns is dropped (bad_size)
+    max_columns: int = 4096
+    max_frame_bytes: int = 64 * 2 ** 20  # bytes of a frame's pixels at most (oversize)
+    stall_timeout: float = 1.0          # s without a byte mid-frame (stalled)
+    max_senders: int = 4                # connections at once
+    time_offset: float = 0.0            # s added to each frame's arrival stamp
+
+    def validate(self) -> None:
+        check_range("port", self.port, 1, 65535)
+        check_range("max_rows", self.max_rows, 8, 8192)
+        check_range("max_columns", self.max_columns, 8, 8192)
+        check_range("max_frame_bytes", self.max_frame_bytes, 1024, 2 ** 30)
+        check_range("stall_timeout", self.stall_timeout, 0.01, 60.0)
+        check_range("max_senders", self.max_senders, 1, 64)
+        check_range("time_offset", self.time_offset, -5.0, 5.0)
+
+
+def tcp_stream_config(params) -> TcpStreamConfig:
+    """TcpStreamConfig from the node's private parameters (a plain mapping, testable without ROS)."""
+    return from_mapping(TcpStreamConfig, params, "~")
+
+
 class TcpStream:
     def __init__(self):
-        self.host = param("host", "127.0.0.1")
-        self.port = param("port", 18950, 1, 65535)
-        self.max_rows = param("max_rows", 4096, 8, 8192)
-        self.max_columns = param("max_columns", 4096, 8, 8192)
-        self.max_frame_bytes = param("max_frame_bytes", 64 * 2 ** 20, 1024, 2 ** 30)
-        self.stall_timeout = param("stall_timeout", 1.0, 0.01, 60.0)
-        self.max_senders = param("max_senders", 4, 1, 64)
-        self.time_offset = rospy.Duration.from_sec(param("time_offset", 0.0, -5.0, 5.0))
+        config = read_config(tcp_stream_config)
+        self.host = config.host
+        self.port = config.port
+        self.max_rows = config.max_rows
+        self.max_columns = config.max_columns
+        self.max_frame_bytes = config.max_frame_bytes
+        self.stall_timeout = config.stall_timeout
+        self.max_senders = config.max_senders
+        self.time_offset = rospy.Duration.from_sec(config.time_offset)
         self.setup = read_probe_setup()
         self.geometry = self.setup.image
         self.drops = collections.Counter({reason: 0 for reason in DROP_REASONS})
@@ -58,7 +90,7 @@ class TcpStream:
         try:
             server.bind((self.host, self.port))
         except OSError as error:
-            rospy.logfatal(f"tcp_stream: cannot listen on {self.host}:{self.port} (parameters '~host', '~port'): "
+            rospy.logfatal(f"tcp_stream: cannot listen on {self.host}:{self.port} (parameters 'host', 'port'): "
                            f"{error}")
             raise SystemExit(2) from error
         server.listen(128)

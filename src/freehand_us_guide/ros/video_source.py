@@ -13,34 +13,70 @@ is counted; a file ends (or loops with ``~loop``).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import rospy
 from sensor_msgs.msg import Image
 
+from ..config import from_mapping
 from ..geometry import ImageGeometry
+from ..validation import check_range
 from .conversions import array_to_image
-from .params import read_probe_setup
-from .sources import announce_geometry, fatal, param
+from .params import read_config, read_probe_setup
+from .sources import announce_geometry, fatal
+
+
+@dataclass(frozen=True)
+class VideoSourceConfig:
+    """video_source's private parameters (config/video_source.yaml; guide.launch sets device)."""
+
+    device: str = "0"                 # a V4L2 device number or path, or a video file
+    crop: tuple[int, ...] = ()        # [x, y, width, height] pixels of the screen; (): the whole frame
+    spacing_u: float = 0.0            # m per pixel of the crop along columns (0: probe.yaml's)
+    spacing_v: float = 0.0            # m per pixel along rows (0: probe.yaml's)
+    time_offset: float = 0.0          # s added to the capture time
+    rate: float = 0.0                 # files: frames per second (0: the file's)
+    loop: bool = False                # files: start again at the end
+    open_timeout: float = 0.0         # s to keep trying to open the device (0: keep trying)
+
+    def validate(self) -> None:
+        if self.crop and (len(self.crop) != 4 or min(self.crop) < 0 or self.crop[2] < 8 or self.crop[3] < 8):
+            raise ValueError(f"parameter 'crop' = {list(self.crop)!r} must be [] or [x, y, width, height] whole "
+                             "pixels, width and height at least 8")
+        check_range("spacing_u", self.spacing_u, 0.0, 0.01)
+        check_range("spacing_v", self.spacing_v, 0.0, 0.01)
+        check_range("time_offset", self.time_offset, -5.0, 5.0)
+        check_range("rate", self.rate, 0.0, 1000.0)
+        check_range("open_timeout", self.open_timeout, 0.0, 3600.0)
+
+
+def video_source_config(params) -> VideoSourceConfig:
+    """VideoSourceConfig from the node's private parameters (a plain mapping, testable without ROS).
+
+    A whole number for ``device`` is a V4L2 device number (roslaunch reads ``video_device:=0`` as
+    one); any other value that is not text is refused as in every other text parameter.
+    """
+    params = dict(params or {})
+    device = params.get("device")
+    if isinstance(device, int) and not isinstance(device, bool) and device >= 0:
+        params["device"] = str(device)
+    return from_mapping(VideoSourceConfig, params, "~")
 
 
 class VideoSource:
     def __init__(self):
-        self.device = str(rospy.get_param("~device", "0"))
-        crop = rospy.get_param("~crop", [])
-        if crop and (len(crop) != 4 or any(not isinstance(v, int) or v < 0 for v in crop) or crop[2] < 8
-                     or crop[3] < 8):
-            fatal(f"parameter '~crop' = {crop!r} must be [] or [x, y, width, height] whole pixels, width and "
-                  "height at least 8")
-        self.crop = tuple(crop)
+        config = read_config(video_source_config)
+        self.device = config.device
+        self.crop = config.crop
         self.setup = read_probe_setup()
-        self.spacing_u = param("spacing_u", 0.0, 0.0, 0.01) or self.setup.image.spacing_u
-        self.spacing_v = param("spacing_v", 0.0, 0.0, 0.01) or self.setup.image.spacing_v
-        self.time_offset = rospy.Duration.from_sec(param("time_offset", 0.0, -5.0, 5.0))
-        self.rate = param("rate", 0.0, 0.0, 1000.0)      # files: frames per second (0: the file's)
-        self.loop = param("loop", False)
-        self.open_timeout = param("open_timeout", 0.0, 0.0, 3600.0)   # 0: keep trying
+        self.spacing_u = config.spacing_u or self.setup.image.spacing_u
+        self.spacing_v = config.spacing_v or self.setup.image.spacing_v
+        self.time_offset = rospy.Duration.from_sec(config.time_offset)
+        self.rate = config.rate            # files: frames per second (0: the file's)
+        self.loop = config.loop
+        self.open_timeout = config.open_timeout   # 0: keep trying
         self.image_pub = rospy.Publisher("us/image", Image, queue_size=30)
         self.published = self.failed_reads = 0
         self.geometry = None
@@ -53,7 +89,7 @@ class VideoSource:
             if capture.isOpened():
                 return capture
             if self.open_timeout and time.monotonic() - started > self.open_timeout:
-                fatal(f"parameter '~device' = {self.device!r}: cannot open it as a V4L2 device or video file")
+                fatal(f"parameter 'device' = {self.device!r}: cannot open it as a V4L2 device or video file")
             rospy.logwarn_throttle(5.0, f"video_source: cannot open '{self.device}' yet; trying again")
             time.sleep(1.0)
         return None
@@ -66,7 +102,7 @@ class VideoSource:
             x, y, width, height = self.crop
             rows, columns = grey.shape
             if x + width > columns or y + height > rows:
-                fatal(f"parameter '~crop' = {list(self.crop)} reaches beyond the {columns}×{rows} frame")
+                fatal(f"parameter 'crop' = {list(self.crop)} reaches beyond the {columns}×{rows} frame")
             grey = grey[y:y + height, x:x + width]
         return np.ascontiguousarray(grey)
 

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <sstream>
 #include <stdexcept>
 #include <unordered_set>
@@ -77,6 +78,9 @@ void ScanPlaneConfig::validate() const
   requireRange("workspace_centre_y", workspace_centre_y, -1.0, false, 1.0, " m");
   requireRange("image_depth", image_depth, 0.0, true, 0.3, " m");
   requireRange("max_tilt", max_tilt, 0.0, false, kMaxTiltLimit, " rad");
+  requireRange("max_queries", max_queries, 1, false, 1000000, "");
+  requireRange("max_cloud_points", max_cloud_points, 1, false, 10000000, "");
+  requireRange("cloud_queue_size", cloud_queue_size, 1, false, 1000, "");
 }
 
 double ScanPlaneConfig::reach() const
@@ -396,6 +400,23 @@ ScanPlaneEstimator::Contact ScanPlaneEstimator::findContact(const Eigen::Vector3
 ScanPlane ScanPlaneEstimator::estimate(const Eigen::Vector3d& voxel, const Eigen::Vector3d& viewpoint) const
 {
   ScanPlane plane;
+  // Checked first: NaN would pass every comparison below unnoticed, and a far voxel's float
+  // conversion for the k-d tree overflows.
+  if (!viewpoint.allFinite())
+  {
+    plane.reason = reason::kNonFiniteViewpoint;
+    return plane;
+  }
+  if (!voxel.allFinite())
+  {
+    plane.reason = reason::kNonFiniteVoxel;
+    return plane;
+  }
+  if (voxel.cwiseAbs().maxCoeff() > kMaxCoordinate)
+  {
+    plane.reason = reason::kVoxelOutOfRange;
+    return plane;
+  }
   const std::optional<Eigen::Vector3d> normal = innerNormal(voxel, viewpoint);
   if (!normal)
   {
@@ -451,6 +472,142 @@ Eigen::Isometry3d probePose(const Eigen::Vector3d& skin_point, const Eigen::Vect
   pose.linear() = rotation;
   pose.translation() = skin_point;
   return pose;
+}
+
+const char* cloudProblemName(CloudProblem problem)
+{
+  switch (problem)
+  {
+    case CloudProblem::kNone:
+      return "none";
+    case CloudProblem::kTooLarge:
+      return "too_large";
+    case CloudProblem::kBadRowStep:
+      return "bad_row_step";
+    case CloudProblem::kBadDataSize:
+      return "bad_data_size";
+    case CloudProblem::kBadEndianness:
+      return "bad_endianness";
+    case CloudProblem::kMissingField:
+      return "missing_field";
+    case CloudProblem::kDuplicateField:
+      return "duplicate_field";
+    case CloudProblem::kBadFieldType:
+      return "bad_field_type";
+    case CloudProblem::kBadFieldOffset:
+      return "bad_field_offset";
+    case CloudProblem::kOutOfRange:
+      return "out_of_range";
+    case CloudProblem::kNoFinitePoints:
+      return "no_finite_points";
+    case CloudProblem::kTooFewSkinPoints:
+      return "too_few_skin_points";
+    case CloudProblem::kInternalError:
+      return "internal_error";
+    case CloudProblem::kCount:
+      break;
+  }
+  return "unknown";
+}
+
+namespace
+{
+bool hostIsBigEndian()
+{
+  const std::uint16_t one = 1;
+  unsigned char first = 0;
+  std::memcpy(&first, &one, 1);
+  return first == 0;
+}
+
+CloudReading refused(CloudProblem problem, const std::string& detail)
+{
+  CloudReading reading;
+  reading.problem = problem;
+  reading.detail = detail;
+  return reading;
+}
+}  // namespace
+
+CloudReading readCloud(const CloudLayout& layout, std::size_t max_points)
+{
+  const std::uint64_t points = std::uint64_t{ layout.width } * layout.height;  // < 2^64: no overflow
+  if (points > max_points)
+    return refused(CloudProblem::kTooLarge, std::to_string(layout.width) + " × " + std::to_string(layout.height) +
+                                                " points, at most " + std::to_string(max_points));
+  const std::uint64_t row_bytes = std::uint64_t{ layout.width } * layout.point_step;
+  if (layout.row_step < row_bytes)
+    return refused(CloudProblem::kBadRowStep, "row_step " + std::to_string(layout.row_step) + " < width " +
+                                                  std::to_string(layout.width) + " × point_step " +
+                                                  std::to_string(layout.point_step));
+  const std::uint64_t expected = std::uint64_t{ layout.height } * layout.row_step;
+  if (layout.data_size != expected || (layout.data_size > 0 && !layout.data))
+    return refused(CloudProblem::kBadDataSize, std::to_string(layout.data_size) + " data bytes, height " +
+                                                   std::to_string(layout.height) + " × row_step " +
+                                                   std::to_string(layout.row_step) + " = " + std::to_string(expected));
+  CloudReading reading;
+  reading.cloud.reset(new Cloud);
+  if (points == 0)
+    return reading;  // nothing to read: an empty surface
+  if (layout.is_bigendian != hostIsBigEndian())
+    return refused(CloudProblem::kBadEndianness,
+                   std::string("is_bigendian ") + (layout.is_bigendian ? "true" : "false") + " on a " +
+                       (hostIsBigEndian() ? "big" : "little") + "-endian host");
+
+  std::uint32_t offsets[3] = { 0, 0, 0 };
+  const char* const names[3] = { "x", "y", "z" };
+  for (int axis = 0; axis < 3; ++axis)
+  {
+    const CloudField* found = nullptr;
+    for (const CloudField& field : layout.fields)
+    {
+      if (field.name != names[axis])
+        continue;
+      if (found)
+        return refused(CloudProblem::kDuplicateField, std::string("two '") + names[axis] + "' fields");
+      found = &field;
+    }
+    if (!found)
+      return refused(CloudProblem::kMissingField, std::string("no '") + names[axis] + "' field");
+    if (found->datatype != kFloat32 || found->count != 1)
+      return refused(CloudProblem::kBadFieldType, std::string("'") + names[axis] + "' has datatype " +
+                                                      std::to_string(found->datatype) + " and count " +
+                                                      std::to_string(found->count) + ", not FLOAT32 (7) × 1");
+    if (std::uint64_t{ found->offset } + sizeof(float) > layout.point_step)
+      return refused(CloudProblem::kBadFieldOffset, std::string("'") + names[axis] + "' at offset " +
+                                                        std::to_string(found->offset) + " + 4 > point_step " +
+                                                        std::to_string(layout.point_step));
+    offsets[axis] = found->offset;
+  }
+
+  // Every byte read below is inside data: offset + 4 ≤ point_step, width·point_step ≤ row_step,
+  // height·row_step = data size.
+  reading.cloud->reserve(points);
+  for (std::uint64_t row = 0; row < layout.height; ++row)
+  {
+    const std::uint8_t* row_start = layout.data + row * layout.row_step;
+    for (std::uint64_t column = 0; column < layout.width; ++column)
+    {
+      const std::uint8_t* point = row_start + column * layout.point_step;
+      float xyz[3];
+      for (int axis = 0; axis < 3; ++axis)
+        std::memcpy(&xyz[axis], point + offsets[axis], sizeof(float));  // unaligned-safe
+      if (!std::isfinite(xyz[0]) || !std::isfinite(xyz[1]) || !std::isfinite(xyz[2]))
+      {
+        ++reading.non_finite;
+        continue;
+      }
+      for (int axis = 0; axis < 3; ++axis)
+        if (std::abs(xyz[axis]) > kMaxCoordinate)
+          return refused(CloudProblem::kOutOfRange, "point " + std::to_string(row * layout.width + column) + " has " +
+                                                        names[axis] + " = " + std::to_string(xyz[axis]) +
+                                                        " m, beyond ±" + std::to_string(static_cast<int>(kMaxCoordinate)) + " m");
+      reading.cloud->push_back(pcl::PointXYZ(xyz[0], xyz[1], xyz[2]));
+    }
+  }
+  if (reading.cloud->empty())
+    return refused(CloudProblem::kNoFinitePoints, "all " + std::to_string(points) + " points have a NaN or Inf");
+  return reading;
 }
 
 }  // namespace freehand_us_guide

@@ -1,6 +1,10 @@
 // Scan-plane estimator on analytic clouds (plane, sphere, cylinder) with known normals.
 #include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
 #include <random>
+#include <set>
 #include <stdexcept>
 
 #include <gtest/gtest.h>
@@ -8,6 +12,11 @@
 #include "freehand_us_guide/scan_plane_estimator.h"
 
 using freehand_us_guide::Cloud;
+using freehand_us_guide::CloudField;
+using freehand_us_guide::CloudLayout;
+using freehand_us_guide::CloudProblem;
+using freehand_us_guide::CloudReading;
+using freehand_us_guide::kFloat32;
 using freehand_us_guide::ScanPlane;
 using freehand_us_guide::ScanPlaneConfig;
 using freehand_us_guide::ScanPlaneEstimator;
@@ -205,6 +214,15 @@ TEST(Config, RejectsOutOfRangeNamingTheParameter)
     config.max_tilt = tilt;
     expectRejected(config, "max_tilt");
   }
+  config = ScanPlaneConfig();
+  config.max_queries = 0;
+  expectRejected(config, "max_queries");
+  config = ScanPlaneConfig();
+  config.max_cloud_points = 10000001;
+  expectRejected(config, "max_cloud_points");
+  config = ScanPlaneConfig();
+  config.cloud_queue_size = 0;
+  expectRejected(config, "cloud_queue_size");
   config = ScanPlaneConfig();
   config.k = 1;
   EXPECT_THROW(ScanPlaneEstimator{ config }, std::invalid_argument);
@@ -533,6 +551,290 @@ TEST(ProbePose, TiltedAboutTheContactLine)
   const double tilt = angleBetween(rotation.col(2), skin_normal);
   EXPECT_GT(tilt, 10.0 * kDegree);
   EXPECT_NEAR(rotation.col(1).dot(skin_normal), std::sin(tilt), 1e-12);
+}
+
+// --- Bad input ------------------------------------------------------------------------------
+
+namespace
+{
+constexpr std::size_t kMaxPoints = 1000000;
+constexpr std::uint8_t kFloat64 = 8;  // sensor_msgs/PointField FLOAT64
+
+bool hostBigEndian()
+{
+  const std::uint16_t one = 1;
+  unsigned char first = 0;
+  std::memcpy(&first, &one, 1);
+  return first == 0;
+}
+
+// A PointCloud2 as a test builds it: the layout and the bytes it views (the view is refreshed
+// by layout(), so that a test may change data after building).
+struct RawCloud
+{
+  CloudLayout header;
+  std::vector<std::uint8_t> data;
+
+  CloudLayout layout() const
+  {
+    CloudLayout view = header;
+    view.data = data.empty() ? nullptr : data.data();
+    view.data_size = data.size();
+    return view;
+  }
+};
+
+// Organised width × height cloud of the given points (row-major), fields z, x, y at offsets 8, 0, 4
+// of a 16-byte point (4 bytes of padding) and row_padding bytes after every row.
+RawCloud rawCloud(const std::vector<Vector3d>& points, std::uint32_t width, std::uint32_t row_padding = 0)
+{
+  RawCloud cloud;
+  cloud.header.width = width;
+  cloud.header.height = width ? static_cast<std::uint32_t>(points.size() / width) : 0;
+  cloud.header.point_step = 16;
+  cloud.header.row_step = width * 16 + row_padding;
+  cloud.header.is_bigendian = hostBigEndian();
+  cloud.header.fields = { { "z", 8, kFloat32, 1 }, { "x", 0, kFloat32, 1 }, { "y", 4, kFloat32, 1 } };
+  cloud.data.assign(std::size_t{ cloud.header.height } * cloud.header.row_step, 0xAB);
+  for (std::size_t i = 0; i < points.size(); ++i)
+  {
+    const std::size_t base = (i / width) * cloud.header.row_step + (i % width) * 16;
+    const float xyz[3] = { static_cast<float>(points[i].x()), static_cast<float>(points[i].y()),
+                           static_cast<float>(points[i].z()) };
+    std::memcpy(&cloud.data[base], xyz, sizeof(xyz));
+  }
+  return cloud;
+}
+
+std::vector<Vector3d> gridPoints(int count)
+{
+  std::vector<Vector3d> points;
+  for (int i = 0; i < count; ++i)
+    points.emplace_back(0.001 * i, -0.002 * i, -0.1 - 0.0005 * i);
+  return points;
+}
+
+CloudProblem problemOf(const RawCloud& cloud, std::size_t max_points = kMaxPoints)
+{
+  return freehand_us_guide::readCloud(cloud.layout(), max_points).problem;
+}
+
+CloudField* field(RawCloud& cloud, const std::string& name)
+{
+  for (auto& f : cloud.header.fields)
+    if (f.name == name)
+      return &f;
+  return nullptr;
+}
+}  // namespace
+
+TEST(ReadCloud, OrganisedPaddedCloudIsReadPointForPoint)
+{
+  const std::vector<Vector3d> points = gridPoints(12);
+  const RawCloud cloud = rawCloud(points, 4, 8);  // 4 × 3, 8 bytes of padding per row
+  const CloudReading reading = freehand_us_guide::readCloud(cloud.layout(), kMaxPoints);
+  ASSERT_EQ(reading.problem, CloudProblem::kNone) << reading.detail;
+  ASSERT_EQ(reading.cloud->size(), points.size());
+  EXPECT_EQ(reading.non_finite, 0u);
+  for (std::size_t i = 0; i < points.size(); ++i)
+    EXPECT_LT(((*reading.cloud)[i].getVector3fMap().cast<double>() - points[i]).norm(), 1e-7) << i;
+}
+
+TEST(ReadCloud, NonFinitePointsAreDroppedAndCounted)
+{
+  std::vector<Vector3d> points = gridPoints(10);
+  const double nan = std::numeric_limits<double>::quiet_NaN(), inf = std::numeric_limits<double>::infinity();
+  points[2].x() = nan;
+  points[5].z() = -inf;
+  points[9].y() = inf;
+  const CloudReading reading = freehand_us_guide::readCloud(rawCloud(points, 5).layout(), kMaxPoints);
+  ASSERT_EQ(reading.problem, CloudProblem::kNone) << reading.detail;
+  EXPECT_EQ(reading.non_finite, 3u);
+  EXPECT_EQ(reading.cloud->size(), 7u);
+  EXPECT_NEAR((*reading.cloud)[2].x, points[3].x(), 1e-7);  // the one after the dropped point
+  // All of them non-finite: nothing to use, refused.
+  std::vector<Vector3d> all_nan(6, Vector3d(nan, 0.0, 0.0));
+  EXPECT_EQ(problemOf(rawCloud(all_nan, 3)), CloudProblem::kNoFinitePoints);
+}
+
+TEST(ReadCloud, EmptyCloudsNeedNoFieldsButConsistentSizes)
+{
+  RawCloud empty;  // a default PointCloud2: no points, no fields, no data
+  const CloudReading reading = freehand_us_guide::readCloud(empty.layout(), kMaxPoints);
+  EXPECT_EQ(reading.problem, CloudProblem::kNone);
+  ASSERT_TRUE(reading.cloud);
+  EXPECT_TRUE(reading.cloud->empty());
+  RawCloud no_points = rawCloud({}, 0);
+  no_points.header.height = 1;  // create_cloud_xyz32 of nothing: height 1, width 0
+  EXPECT_EQ(problemOf(no_points), CloudProblem::kNone);
+  no_points.data.push_back(0);
+  EXPECT_EQ(problemOf(no_points), CloudProblem::kBadDataSize);
+}
+
+TEST(ReadCloud, EachProblemIsNamed)
+{
+  const std::vector<Vector3d> points = gridPoints(8);
+  const RawCloud good = rawCloud(points, 4);
+  ASSERT_EQ(problemOf(good), CloudProblem::kNone);
+
+  RawCloud cloud = good;  // the crash of issue 17: width·point_step far beyond the data
+  cloud.header.width = 100000;
+  cloud.header.row_step = 100000 * 16;
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kBadDataSize);
+  cloud = good;
+  cloud.data.pop_back();
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kBadDataSize);
+  cloud = good;
+  cloud.data.push_back(0);
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kBadDataSize);
+  cloud = good;  // height·row_step = 2^32 wraps to 0 in 32 bits; the data (empty) must not pass
+  cloud.header.height = 65536;
+  cloud.header.width = 4096;
+  cloud.header.row_step = 65536;
+  cloud.data.clear();
+  EXPECT_EQ(problemOf(cloud, std::numeric_limits<std::size_t>::max()), CloudProblem::kBadDataSize);
+
+  cloud = good;
+  cloud.header.row_step = 4 * 16 - 1;
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kBadRowStep);
+
+  cloud = good;
+  cloud.header.width = 2000000;
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kTooLarge);
+  cloud.header.width = cloud.header.height = std::numeric_limits<std::uint32_t>::max();  // 2^64 - 2^33 + 1
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kTooLarge);
+  EXPECT_EQ(problemOf(good, 7), CloudProblem::kTooLarge);
+  EXPECT_EQ(problemOf(good, 8), CloudProblem::kNone);
+
+  cloud = good;
+  cloud.header.is_bigendian = !hostBigEndian();
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kBadEndianness);
+
+  for (const char* name : { "x", "y", "z" })
+  {
+    cloud = good;
+    field(cloud, name)->name = "intensity";
+    EXPECT_EQ(problemOf(cloud), CloudProblem::kMissingField) << name;
+    cloud = good;
+    cloud.header.fields.push_back(*field(cloud, name));
+    EXPECT_EQ(problemOf(cloud), CloudProblem::kDuplicateField) << name;
+    cloud = good;
+    field(cloud, name)->datatype = kFloat64;
+    EXPECT_EQ(problemOf(cloud), CloudProblem::kBadFieldType) << name;
+    for (const std::uint32_t count : { 0u, 2u })
+    {
+      cloud = good;
+      field(cloud, name)->count = count;
+      EXPECT_EQ(problemOf(cloud), CloudProblem::kBadFieldType) << name << " count " << count;
+    }
+    for (const std::uint32_t offset : { 13u, 16u, std::numeric_limits<std::uint32_t>::max() })
+    {
+      cloud = good;
+      field(cloud, name)->offset = offset;
+      EXPECT_EQ(problemOf(cloud), CloudProblem::kBadFieldOffset) << name << " offset " << offset;
+    }
+  }
+  cloud = good;  // offset + 4 = point_step is the last legal place
+  field(cloud, "z")->offset = 12;
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kNone);
+  cloud = good;  // point_step 0: every point at the same place; no field fits
+  cloud.header.point_step = 0;
+  EXPECT_EQ(problemOf(cloud), CloudProblem::kBadFieldOffset);
+
+  std::vector<Vector3d> far = points;
+  far[3].y() = 1.5 * freehand_us_guide::kMaxCoordinate;
+  EXPECT_EQ(problemOf(rawCloud(far, 4)), CloudProblem::kOutOfRange);
+  far[3].y() = -freehand_us_guide::kMaxCoordinate;  // the limit itself is allowed
+  EXPECT_EQ(problemOf(rawCloud(far, 4)), CloudProblem::kNone);
+}
+
+TEST(ReadCloud, ProblemNamesAreDistinctSnakeCase)
+{
+  std::set<std::string> names;
+  for (int problem = 0; problem < static_cast<int>(CloudProblem::kCount); ++problem)
+  {
+    const std::string name = freehand_us_guide::cloudProblemName(static_cast<CloudProblem>(problem));
+    EXPECT_EQ(name.find_first_not_of("abcdefghijklmnopqrstuvwxyz_"), std::string::npos) << name;
+    names.insert(name);
+  }
+  EXPECT_EQ(names.size(), static_cast<std::size_t>(CloudProblem::kCount));
+  EXPECT_STREQ(freehand_us_guide::cloudProblemName(CloudProblem::kBadRowStep), "bad_row_step");
+}
+
+// Random layouts over random bytes: whatever is accepted is consistent and fully finite, and
+// reading never goes past the data (the vector is sized exactly, so an overread would be
+// heap garbage at best; run under valgrind or ASan to see it fault).
+TEST(ReadCloud, RandomLayoutsAreRefusedOrReadConsistently)
+{
+  std::mt19937 generator(17);
+  std::uniform_int_distribution<int> small(0, 40);
+  std::uniform_int_distribution<int> byte(0, 255);
+  int accepted = 0, refused = 0;
+  for (int trial = 0; trial < 20000; ++trial)
+  {
+    RawCloud cloud;
+    cloud.header.width = static_cast<std::uint32_t>(small(generator));
+    cloud.header.height = static_cast<std::uint32_t>(small(generator) % 4);
+    cloud.header.point_step = static_cast<std::uint32_t>(small(generator));
+    const int slack = small(generator) % 3 - 1;  // row_step one short, exact or one long
+    cloud.header.row_step =
+        static_cast<std::uint32_t>(std::max(0, static_cast<int>(cloud.header.width * cloud.header.point_step) + slack));
+    cloud.header.is_bigendian = (trial % 50 == 0) != hostBigEndian();
+    for (const char* name : { "x", "y", "z" })
+      if (small(generator) > 1)
+        cloud.header.fields.push_back({ name, static_cast<std::uint32_t>(small(generator) % 24),
+                                        static_cast<std::uint8_t>(small(generator) > 2 ? kFloat32 : 8),
+                                        static_cast<std::uint32_t>(small(generator) > 1 ? 1 : 2) });
+    std::size_t size = std::size_t{ cloud.header.height } * cloud.header.row_step;
+    if (trial % 3 == 0)
+      size = static_cast<std::size_t>(std::max(0, static_cast<int>(size) + small(generator) - 20));
+    cloud.data.resize(size);
+    for (auto& b : cloud.data)
+      b = static_cast<std::uint8_t>(byte(generator));
+    const CloudReading reading = freehand_us_guide::readCloud(cloud.layout(), 100);
+    if (reading.problem != CloudProblem::kNone)
+    {
+      ++refused;
+      EXPECT_FALSE(reading.detail.empty());
+      continue;
+    }
+    ++accepted;
+    const std::size_t points = std::size_t{ cloud.header.width } * cloud.header.height;
+    EXPECT_EQ(cloud.data.size(), std::size_t{ cloud.header.height } * cloud.header.row_step);
+    EXPECT_EQ(reading.cloud->size() + reading.non_finite, points);
+    for (const auto& point : *reading.cloud)
+      EXPECT_LE(point.getVector3fMap().cwiseAbs().maxCoeff(), freehand_us_guide::kMaxCoordinate);
+  }
+  EXPECT_GT(accepted, 500);  // both outcomes are exercised
+  EXPECT_GT(refused, 5000);
+}
+
+TEST(Reasons, NonFiniteOrFarQueriesAreRefusedOneByOne)
+{
+  const ScanPlaneEstimator estimator = estimatorOn(sphereCloud(kSphereCentre, kSphereRadius));
+  const double nan = std::numeric_limits<double>::quiet_NaN(), inf = std::numeric_limits<double>::infinity();
+  const Vector3d top = kSphereCentre + Vector3d(0.0, 0.0, kSphereRadius);
+  const std::vector<ScanPlane> planes =
+      estimator.estimate({ top, Vector3d(nan, 0.0, -0.13), Vector3d(0.0, -inf, -0.13), Vector3d(0.0, 0.0, 2e3), top },
+                         kViewpoint);
+  ASSERT_EQ(planes.size(), 5u);
+  EXPECT_TRUE(planes[0].valid) << planes[0].reason;
+  EXPECT_EQ(planes[1].reason, reason::kNonFiniteVoxel);
+  EXPECT_EQ(planes[2].reason, reason::kNonFiniteVoxel);
+  EXPECT_EQ(planes[3].reason, reason::kVoxelOutOfRange);
+  EXPECT_TRUE(planes[4].valid) << planes[4].reason;  // the bad ones left nothing behind
+  EXPECT_LT((planes[4].skin_point - planes[0].skin_point).norm(), 1e-12);
+  for (int i = 1; i < 4; ++i)
+  {
+    EXPECT_FALSE(planes[i].valid);
+    EXPECT_EQ(planes[i].inner_normal, Vector3d::Zero());
+  }
+  for (const Vector3d& viewpoint : { Vector3d(nan, 0.0, 0.0), Vector3d(0.0, 0.0, inf) })
+  {
+    const ScanPlane plane = estimator.estimate(top, viewpoint);
+    EXPECT_FALSE(plane.valid);
+    EXPECT_EQ(plane.reason, reason::kNonFiniteViewpoint);
+  }
 }
 
 int main(int argc, char** argv)

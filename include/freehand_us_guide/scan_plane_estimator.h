@@ -5,6 +5,8 @@
 // the inner-surface cloud (map, z up).
 #pragma once
 
+#include <cstddef>
+#include <cstdint>
 #include <optional>
 #include <string>
 #include <vector>
@@ -25,7 +27,14 @@ inline constexpr const char* kTooFewNeighbours = "too few neighbours";
 inline constexpr const char* kNoSkinPointWithinReach = "no skin point within reach";
 inline constexpr const char* kOutsideWorkspace = "outside workspace";
 inline constexpr const char* kTiltBeyondLimit = "probe would tilt beyond max_tilt";
+inline constexpr const char* kNonFiniteViewpoint = "non-finite viewpoint";
+inline constexpr const char* kNonFiniteVoxel = "non-finite voxel";
+inline constexpr const char* kVoxelOutOfRange = "voxel out of range";
 }  // namespace reason
+
+// Largest |x|, |y| or |z| of a cloud point or a voxel, m. A scan lies within metres of the
+// tracker's origin; beyond this the data is corrupt, and squared distances overflow float.
+inline constexpr double kMaxCoordinate = 1000.0;
 
 // Field names are the node's private parameter names.
 struct ScanPlaneConfig
@@ -40,6 +49,11 @@ struct ScanPlaneConfig
   double workspace_centre_y = 0.0;     // m
   double image_depth = 0.0687;         // m, deepest imaged point below the transducer face
   double max_tilt = 1.0471975511965976;  // rad, largest angle between the probe axis and n_s (60°)
+  // Input limits of the node: a service request with more voxels is refused (the calculation
+  // node sends at most node/blurred_queries, 5000); a cloud with more points is refused.
+  int max_queries = 10000;
+  int max_cloud_points = 1000000;
+  int cloud_queue_size = 10;  // clouds waiting per topic; more are dropped uncounted by roscpp
 
   // Throws std::invalid_argument naming the parameter and its allowed range.
   void validate() const;
@@ -81,6 +95,7 @@ public:
   std::optional<Eigen::Vector3d> innerNormal(const Eigen::Vector3d& voxel,
                                              const Eigen::Vector3d& viewpoint) const;
 
+  // A non-finite viewpoint or voxel, or a voxel beyond kMaxCoordinate, gets no plane (its reason).
   ScanPlane estimate(const Eigen::Vector3d& voxel, const Eigen::Vector3d& viewpoint) const;
   std::vector<ScanPlane> estimate(const std::vector<Eigen::Vector3d>& voxels,
                                   const Eigen::Vector3d& viewpoint) const;
@@ -115,5 +130,67 @@ private:
 // below along skin_normal, the image plane holds inner_normal (any plane if that is along z too).
 Eigen::Isometry3d probePose(const Eigen::Vector3d& skin_point, const Eigen::Vector3d& skin_normal,
                             const Eigen::Vector3d& voxel, const Eigen::Vector3d& inner_normal);
+
+// --- Incoming point clouds: a sensor_msgs/PointCloud2 checked and read without ROS ---------
+
+// Datatype code of a 32-bit float field, the same in sensor_msgs/PointField and pcl::PCLPointField.
+inline constexpr std::uint8_t kFloat32 = 7;
+
+struct CloudField
+{
+  std::string name;
+  std::uint32_t offset = 0;  // bytes from the start of a point
+  std::uint8_t datatype = 0;
+  std::uint32_t count = 0;
+};
+
+// A PointCloud2's layout as received and a view of its data (not owned).
+struct CloudLayout
+{
+  std::uint32_t height = 0;
+  std::uint32_t width = 0;
+  std::uint32_t point_step = 0;  // bytes
+  std::uint32_t row_step = 0;    // bytes
+  bool is_bigendian = false;
+  std::vector<CloudField> fields;
+  const std::uint8_t* data = nullptr;
+  std::size_t data_size = 0;
+};
+
+// Why a cloud is refused; readCloud checks in this order and names the first failure. The last
+// three are the node's (a skin cloud too small for normals, an exception while indexing).
+enum class CloudProblem
+{
+  kNone,
+  kTooLarge,          // width·height > max_points
+  kBadRowStep,        // row_step < width·point_step
+  kBadDataSize,       // data size ≠ height·row_step
+  kBadEndianness,     // is_bigendian differs from the host's
+  kMissingField,      // no x, y or z field
+  kDuplicateField,    // x, y or z twice
+  kBadFieldType,      // x, y or z not FLOAT32 with count 1
+  kBadFieldOffset,    // x, y or z offset + 4 > point_step
+  kOutOfRange,        // a finite coordinate beyond kMaxCoordinate
+  kNoFinitePoints,    // points, but none with three finite coordinates
+  kTooFewSkinPoints,  // a skin cloud with 1 or 2 finite points
+  kInternalError,     // an exception while building the surface
+  kCount
+};
+
+// snake_case name of a problem ("bad_row_step"): the log's word and the /diagnostics key.
+const char* cloudProblemName(CloudProblem problem);
+
+struct CloudReading
+{
+  CloudProblem problem = CloudProblem::kNone;
+  std::string detail;          // the numbers that show the problem, for the log
+  Cloud::Ptr cloud;            // the finite points, when problem == kNone
+  std::size_t non_finite = 0;  // points dropped: a coordinate NaN or ±Inf (PCL's is_dense = false)
+};
+
+// Checks the layout against the data (64-bit arithmetic: no overflow) and reads x, y, z of every
+// point, row by row with row_step. Non-finite points are dropped, not refused: organised clouds
+// mark missing points so. A cloud without points needs no fields; its sizes must still agree.
+CloudReading readCloud(const CloudLayout& layout, std::size_t max_points);
 
 }  // namespace freehand_us_guide

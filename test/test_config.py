@@ -2,6 +2,7 @@
 refused, and every shipped config still loads (config.from_mapping and the configs built with it)."""
 import copy
 import dataclasses
+import json
 import pathlib
 
 import pytest
@@ -9,11 +10,13 @@ import rospy
 import yaml
 
 from freehand_us_guide.config import from_mapping
+from freehand_us_guide.io.map_io import load_map, save_map
 from freehand_us_guide.probe import ProbeSetup
 from freehand_us_guide.ros.params import calculation_config, read_config
 from freehand_us_guide.ros.simulation_node import simulation_parameters
 from freehand_us_guide.simulation import load_simulation_config
 from freehand_us_guide.simulation.phantom import load_phantom
+from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
@@ -66,8 +69,8 @@ def guide_with(section: str, value) -> dict:
     # The tester's cases (issue 17).
     ("node", {"results_dir": 20240115}, "parameter 'node/results_dir' = 20240115: a text"),
     ("roi", [], "parameter 'roi' = []: a section with keys center, priority_boxes, size, voxel_size"),
-    ("roi", {"center": 5}, "parameter 'roi/center' = 5: a list of numbers"),
-    ("roi", {"size": ["a", "b", "c"]}, "parameter 'roi/size' = ['a', 'b', 'c']: a list of numbers"),
+    ("roi", {"center": 5}, "parameter 'roi/center' = 5: a list of 3 numbers"),
+    ("roi", {"size": ["a", "b", "c"]}, "parameter 'roi/size' = ['a', 'b', 'c']: a list of 3 numbers"),
     ("roi", {}, "parameter 'roi' = {}: an empty section"),
     ("roi", None, "parameter 'roi' = None: a section with keys"),
     ("node", {"tf_timeout": True}, "parameter 'node/tf_timeout' = True: a number"),
@@ -80,7 +83,15 @@ def guide_with(section: str, value) -> dict:
     ("session", {"completion": {"required_fraction": "most"}},
      "parameter 'session/completion/required_fraction' = 'most': a number"),
     ("roi", {"priority_boxes": [[0, 0, 0, 1, 1, "x"]]}, "parameter 'roi/priority_boxes' = [[0, 0, 0, 1, 1, 'x']]"),
-    ("planner", {"layers": [4, 2, True]}, "parameter 'planner/layers' = [4, 2, True]: a list of numbers"),
+    ("planner", {"layers": [4, 2, True]}, "parameter 'planner/layers' = [4, 2, True]: a list of whole numbers"),
+    # Lengths and element types the annotations now give (tuple[float, float, float], tuple[int, ...]).
+    ("roi", {"center": [0.0, 0.0]}, "parameter 'roi/center' = [0.0, 0.0]: a list of 3 numbers"),
+    ("roi", {"size": [0.1, 0.1, 0.05, 0.01]}, "parameter 'roi/size' = [0.1, 0.1, 0.05, 0.01]: a list of 3 numbers"),
+    ("planner", {"workspace_center": [0.0, 0.0, 0.0]},
+     "parameter 'planner/workspace_center' = [0.0, 0.0, 0.0]: a list of 2 numbers"),
+    ("planner", {"workspace_center": 0.0}, "parameter 'planner/workspace_center' = 0.0: a list of 2 numbers"),
+    ("planner", {"layers": [4, 2.5, 1]}, "parameter 'planner/layers' = [4, 2.5, 1]: a list of whole numbers"),
+    ("planner", {"keep": [256, "all"]}, "parameter 'planner/keep' = [256, 'all']: a list of whole numbers"),
 ])
 def test_calculation_node_parameters_of_the_wrong_type_or_shape_are_named(section, value, message):
     assert refusal(calculation_config, guide_with(section, value)).startswith(message)
@@ -200,7 +211,25 @@ def test_the_shipped_configs_load():
     assert {"thesis", "ribs", "oblique", "slab"} <= names
 
 
+def test_a_saved_region_of_interest_loads_as_it_was_configured(tmp_path):
+    """Session states and map snapshots keep the RoiConfig as JSON; from_mapping reads it back."""
+    roi = from_mapping(RoiConfig, {"center": [0, 0.01, -0.12], "size": [0.05, 0.04, 0.03], "voxel_size": 0.001,
+                                   "priority_boxes": [[-0.01, -0.01, -0.13, 0.01, 0.01, -0.11]]}, "roi")
+    saved = json.loads(json.dumps(dataclasses.asdict(roi)))
+    assert from_mapping(RoiConfig, saved, "roi") == RoiConfig.from_dict(saved) == roi
+    assert roi.priority_boxes == ((-0.01, -0.01, -0.13, 0.01, 0.01, -0.11),)
+    save_map(tmp_path / "map.npz", VoxelMap(roi))
+    assert load_map(tmp_path / "map.npz").config == roi
+    assert refusal(RoiConfig.from_dict, {**saved, "colour": 1}).startswith("parameter 'roi/colour' = 1: unknown")
+    assert refusal(RoiConfig.from_dict, {**saved, "center": [0, 0]}).startswith(
+        "parameter 'roi/center' = [0, 0]: a list of 3 numbers")
+
+
 def test_probe_parameters_are_checked_like_the_others():
+    assert refusal(ProbeSetup.from_mapping, {"image": {"data_region": [0, 0, 100.5, 100]}}).startswith(
+        "parameter 'probe/image/data_region' = [0, 0, 100.5, 100]: a list of whole numbers")
+    assert ProbeSetup.from_mapping({"image": {"data_region": [0, 0, 100.0, 100]}}).image.data_region == \
+        (0, 0, 100, 100)
     assert refusal(ProbeSetup.from_mapping, {"image": {"rows": "459"}}).startswith(
         "parameter 'probe/image/rows' = '459': a whole number")
     assert refusal(ProbeSetup.from_mapping, {"camera_to_probe": {"rpy": [0.0, 0.0]}}).startswith(

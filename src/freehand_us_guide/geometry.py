@@ -98,7 +98,7 @@ class ImageGeometry:
     kind: str = "linear"
     radius: float = 0.0        # m, curvilinear only
     fan_angle: float = 0.0     # rad, full opening angle, curvilinear only
-    data_region: tuple = ()    # (x, y, width, height) pixels that carry image data; (): all
+    data_region: tuple[int, ...] = ()    # (x, y, width, height) pixels that carry image data; (): all
 
     @property
     def width(self) -> float:

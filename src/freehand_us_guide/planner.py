@@ -31,11 +31,11 @@ _OBSTACLE = int(voxel_state.OBSTACLE)
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    workspace_center: tuple = (0.0, 0.0)   # m, centre of the square the probe may touch
+    workspace_center: tuple[float, float] = (0.0, 0.0)   # m, centre of the square the probe may touch
     workspace_size: float = 0.1            # m, side of that square (thesis §5.1.3)
     yaw_step: float = math.radians(6.0)    # candidate in-plane rotations over [0, π)
-    layers: tuple = (4, 2, 1)              # voxel length factors, coarsest first (Algorithm 3)
-    keep: tuple = (256, 128)               # cells kept after each coarser layer (n_i), at most
+    layers: tuple[int, ...] = (4, 2, 1)    # voxel length factors, coarsest first (Algorithm 3)
+    keep: tuple[int, ...] = (256, 128)     # cells kept after each coarser layer (n_i), at most
     unknown_score: float = 1.0             # eq. 3.1
     priority_score: float = 2.0            # an unknown voxel inside a priority region
     obstacle_score: float = -100.0         # eq. 3.1: a column that meets an obstacle

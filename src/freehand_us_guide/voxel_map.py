@@ -3,11 +3,12 @@
 operator's attention is wanted (priority)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import voxel_state
+from .config import from_mapping
 from .validation import check_range
 
 
@@ -15,8 +16,8 @@ from .validation import check_range
 class RoiConfig:
     """Axis-aligned box in the map frame (thesis §5.1.3: 120×120×60 mm around [0, 0, −0.13] m)."""
 
-    center: tuple = (0.0, 0.0, -0.13)
-    size: tuple = (0.12, 0.12, 0.06)
+    center: tuple[float, float, float] = (0.0, 0.0, -0.13)
+    size: tuple[float, float, float] = (0.12, 0.12, 0.06)
     voxel_size: float = 0.002
     # Boxes [xmin, ymin, zmin, xmax, ymax, zmax] in map whose unknown voxels score higher.
     priority_boxes: tuple = ()
@@ -36,16 +37,10 @@ class RoiConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "RoiConfig":
-        """The config saved as JSON (``dataclasses.asdict``): lists back to tuples, unknown keys refused,
-        so a saved region compares equal to the configured one."""
-        unknown = sorted(set(values) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"RoiConfig has no field(s) {unknown}")
-
-        def tuples(value):
-            return tuple(tuples(v) for v in value) if isinstance(value, (list, tuple)) else value
-
-        return cls(**{key: tuples(value) for key, value in values.items()})
+        """The config saved as JSON (``dataclasses.asdict``), checked as the ``roi`` parameters are:
+        ``config.from_mapping(RoiConfig, values, "roi")``, which new code calls directly (this name
+        stays while ros/calculation_node.py's resume uses it)."""
+        return from_mapping(cls, values, "roi")
 
 
 class VoxelMap:

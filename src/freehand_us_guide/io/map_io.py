@@ -12,16 +12,12 @@ import pathlib
 
 import numpy as np
 
+from ..config import from_mapping
 from ..voxel_map import RoiConfig, VoxelMap
 
 FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 GRIDS = ("state", "blurred", "weak", "priority")
-
-
-def _tuples(value):
-    """JSON lists back to the tuples RoiConfig uses (nested for priority_boxes)."""
-    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
 
 
 def save_map(path, voxel_map: VoxelMap) -> None:
@@ -38,12 +34,11 @@ def load_map(path) -> VoxelMap:
         version = int(archive["format_version"])
         if version not in READABLE_VERSIONS:
             raise ValueError(f"{path}: voxel map format {version}, this version reads {READABLE_VERSIONS}")
-        fields = {key: _tuples(value) for key, value in json.loads(str(archive["roi_config"])).items()}
-        known = {f.name for f in dataclasses.fields(RoiConfig)}
-        unknown = sorted(set(fields) - known)
-        if unknown:
-            raise ValueError(f"{path}: RoiConfig has no field(s) {unknown}")
-        voxel_map = VoxelMap(RoiConfig(**fields))
+        try:        # checked as the roi parameters are: lists back to tuples, unknown keys refused
+            config = from_mapping(RoiConfig, json.loads(str(archive["roi_config"])), "roi")
+        except ValueError as error:
+            raise ValueError(f"{path}: {error}") from None
+        voxel_map = VoxelMap(config)
         for name in GRIDS:
             if version == 1 and name == "weak":
                 continue

@@ -47,6 +47,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..config import from_mapping
 from ..planner import Planner
 from ..session import GuideSession, SessionConfig
 from ..voxel_map import RoiConfig, VoxelMap
@@ -117,8 +118,8 @@ def restore(state: SessionState, planner: Planner, config: SessionConfig = Sessi
     (RoiMismatch) rather than silently replacing it; None takes the saved one (an automatic
     region, decided by the first frames, is known only from the state).
     """
-    saved = RoiConfig.from_dict(state.roi)
-    if roi is not None and RoiConfig.from_dict(dataclasses.asdict(roi)) != saved:
+    saved = from_mapping(RoiConfig, state.roi, "roi")
+    if roi is not None and from_mapping(RoiConfig, dataclasses.asdict(roi), "roi") != saved:
         raise RoiMismatch(f"the saved map's region of interest {saved} differs from the configured {roi}")
     voxel_map = VoxelMap(saved)
     for name in GRIDS:

@@ -152,11 +152,47 @@ def scan_path_to_path(path: ScanPath, frame_id: str, stamp) -> Path:
     return Path(header=header, poses=[PoseStamped(header=header, pose=matrix_to_pose(p)) for p in path.poses])
 
 
+MAX_PATH_POSES = 10_000     # a 0.5 mm INITIAL scan of the default region has 720; following 10,000 takes ≈ 1 s
+MAX_PATH_DISTANCE = 1000.0  # m from the map origin, as far as the B-mode simulator renders
+PATH_QUATERNION_TOLERANCE = 1e-3   # |‖q‖ − 1|, as the calculation node takes a tracker's transforms
+
+
+def _checked_pose(pose: Pose, what: str) -> np.ndarray:
+    p, q = pose.position, pose.orientation
+    values = np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w], dtype=float)
+    if not np.all(np.isfinite(values)):
+        raise InvalidInput("bad_pose", f"{what} has NaN or Inf")
+    norm = float(np.linalg.norm(values[3:]))
+    if abs(norm - 1.0) > PATH_QUATERNION_TOLERANCE:
+        raise InvalidInput("bad_pose", f"{what}: quaternion norm {norm:.6g}, not 1")
+    if float(np.linalg.norm(values[:3])) > MAX_PATH_DISTANCE:
+        raise InvalidInput("bad_pose", f"{what} is more than {MAX_PATH_DISTANCE:.0f} m from the map origin")
+    return make_pose(matrix_from_quaternion(values[3:]), values[:3])
+
+
 def msg_to_scan_path(message: ScanPathMsg) -> ScanPath:
-    return ScanPath(id=message.id, kind=PathKind(message.kind),
-                    poses=np.array([pose_to_matrix(p) for p in message.poses]).reshape(-1, 4, 4),
-                    anchor=pose_to_matrix(message.anchor), expected_gain=message.expected_gain,
-                    description=message.description)
+    """The core's ScanPath of a guide/scan_path message; InvalidInput (``bad_kind``,
+    ``too_many_poses``, ``bad_pose``) for one that no operator could follow: an unknown kind,
+    more than MAX_PATH_POSES poses, a pose (or the anchor) with NaN/Inf, a quaternion that is not
+    unit (zero included) or a position beyond MAX_PATH_DISTANCE."""
+    if message.kind not in {int(kind) for kind in PathKind}:
+        raise InvalidInput("bad_kind", f"path {message.id}: kind {message.kind} is none of "
+                                       f"{', '.join(f'{k.name} ({int(k)})' for k in PathKind)}")
+    if len(message.poses) > MAX_PATH_POSES:
+        raise InvalidInput("too_many_poses", f"path {message.id}: {len(message.poses)} poses, at most "
+                                             f"{MAX_PATH_POSES}")
+    poses = [_checked_pose(p, f"path {message.id} pose {i}") for i, p in enumerate(message.poses)]
+    return ScanPath(id=message.id, kind=PathKind(message.kind), poses=np.array(poses).reshape(-1, 4, 4),
+                    anchor=_checked_pose(message.anchor, f"path {message.id} anchor"),
+                    expected_gain=message.expected_gain, description=message.description)
+
+
+def scan_plane_estimates(response) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """EstimateScanPlane's answer as arrays: valid (n,), inner normals and skin points (n, 3), probe poses (n, 4, 4)."""
+    return (np.array(response.valid, dtype=bool),
+            np.array([[v.x, v.y, v.z] for v in response.inner_normal], dtype=float).reshape(-1, 3),
+            np.array([[p.x, p.y, p.z] for p in response.skin_point], dtype=float).reshape(-1, 3),
+            np.array([pose_to_matrix(p) for p in response.probe_pose], dtype=float).reshape(-1, 4, 4))
 
 
 def diagnostics(name: str, level: int, message: str, values: dict, stamp) -> DiagnosticArray:

@@ -17,7 +17,7 @@ from freehand_us_guide.srv import ConfirmPath
 
 from ..geometry import invert_pose, upright_probe_pose
 from ..simulation.operator import SimulatedOperator
-from .conversions import matrix_to_transform, msg_to_scan_path
+from .conversions import InvalidInput, matrix_to_transform, msg_to_scan_path
 from .params import read_config, read_probe_setup
 from .simulation_node import simulation_parameters
 from .timer_publish import publish_unless_shutdown
@@ -45,33 +45,42 @@ class OperatorNode:
     def _on_path(self, message: ScanPathMsg) -> None:
         if message.id == self.path_id or len(message.poses) == 0:
             return
+        try:      # checked before anything changes: a broken path must not replace the one being followed
+            path = msg_to_scan_path(message)
+        except InvalidInput as error:
+            rospy.logwarn_throttle(2.0, f"operator: ignored path {message.id}: {error}")
+            return
         with self.lock:
             self.path_id, self.finished_since = message.id, None
-            self.operator.follow(msg_to_scan_path(message), rospy.get_time())
+            self.operator.follow(path, rospy.get_time())
         rospy.loginfo(f"operator: following path {message.id}: {message.description}")
 
     def _tick(self, _event) -> None:
         now = rospy.Time.now()
         t = now.to_sec()
         frames = self.probe.frames
-        with self.lock:
+        with self.lock:     # the pose, the path it belongs to and whether it is due, all of one path
             camera = self.operator.tracked_pose(t) @ self.camera_from_probe
             true_pose = self.operator.true_pose(t)
-            finished = self.operator.finished(t)
+            path_id, due = self.path_id, False
+            if path_id is not None and path_id not in self.confirmed and self.operator.finished(t):
+                self.finished_since = self.finished_since or t
+                due = t - self.finished_since >= self.confirm_delay
+                if due:
+                    self.confirmed.add(path_id)
         if not publish_unless_shutdown(self.broadcaster.sendTransform, [
                 matrix_to_transform(camera, frames.map, frames.camera, now),
                 matrix_to_transform(true_pose, frames.map, self.true_frame, now)]):
             return
-        if self.path_id is None or self.path_id in self.confirmed or not finished:
-            return
-        self.finished_since = self.finished_since or t
-        if t - self.finished_since >= self.confirm_delay:
-            self.confirmed.add(self.path_id)
-            try:
-                answer = self.confirm(path_id=self.path_id)
-                rospy.loginfo(f"operator: confirmed path {self.path_id}: {answer.message}")
-            except rospy.ServiceException as error:
-                rospy.logwarn(f"operator: could not confirm path {self.path_id}: {error}")
+        if due:   # not on the timer: the calculation node answers after its next plan, the tf goes on
+            threading.Thread(target=self._confirm, args=(path_id,), daemon=True).start()
+
+    def _confirm(self, path_id: int) -> None:
+        try:
+            answer = self.confirm(path_id=path_id)
+            rospy.loginfo(f"operator: confirmed path {path_id}: {answer.message}")
+        except (rospy.ServiceException, rospy.ROSException) as error:
+            rospy.logwarn(f"operator: could not confirm path {path_id}: {error}")
 
     def run(self) -> None:
         rospy.Timer(rospy.Duration(1.0 / self.rate), self._tick)

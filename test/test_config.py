@@ -92,6 +92,18 @@ def guide_with(section: str, value) -> dict:
     ("planner", {"workspace_center": 0.0}, "parameter 'planner/workspace_center' = 0.0: a list of 2 numbers"),
     ("planner", {"layers": [4, 2.5, 1]}, "parameter 'planner/layers' = [4, 2.5, 1]: a list of whole numbers"),
     ("planner", {"keep": [256, "all"]}, "parameter 'planner/keep' = [256, 'all']: a list of whole numbers"),
+    # Ranges name 'section/key' as the type checks do.
+    ("session", {"coverage_threshold": 1.5},
+     "parameter 'session/coverage_threshold' = 1.5 is outside the allowed range [0.0, 1.0]"),
+    ("session", {"max_paths": -1}, "parameter 'session/max_paths' = -1 is outside the allowed range"),
+    ("session", {"completion": {"required_fraction": 2.0}},
+     "parameter 'session/completion/required_fraction' = 2.0 is outside the allowed range"),
+    ("planner", {"workspace_size": 0.0}, "parameter 'planner/workspace_size' = 0.0 is outside the allowed range"),
+    ("planner", {"layers": [4, 3, 1]}, "parameter 'planner/layers' = (4, 3, 1) must decrease strictly"),
+    ("planner", {"keep": [256]}, "parameter 'planner/keep' = (256,) needs 2 values >= 1"),
+    ("analysis", {"inclusion_contrast": 0.5},
+     "parameter 'analysis/inclusion_contrast' = 0.5 is outside the allowed range [1.0, 20.0]"),
+    ("analysis", {"shadow_level": 0.01}, "parameter 'analysis/shadow_level' = 0.01 is outside the allowed range"),
 ])
 def test_calculation_node_parameters_of_the_wrong_type_or_shape_are_named(section, value, message):
     assert refusal(calculation_config, guide_with(section, value)).startswith(message)

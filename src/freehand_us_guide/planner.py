@@ -47,21 +47,21 @@ class PlannerConfig:
     initial_overlap: float = 0.1           # fraction of image width shared by initial sweeps
 
     def validate(self) -> None:
-        check_range("workspace_size", self.workspace_size, 1e-3, 1.0)
-        check_range("yaw_step", self.yaw_step, math.radians(0.5), math.radians(90.0))
+        check_range("planner/workspace_size", self.workspace_size, 1e-3, 1.0)
+        check_range("planner/yaw_step", self.yaw_step, math.radians(0.5), math.radians(90.0))
         if not self.layers or self.layers[-1] != 1 or any(
                 a <= b or a % b for a, b in zip(self.layers, self.layers[1:])):
-            raise ValueError(f"parameter 'layers' = {self.layers} must decrease strictly, each factor a "
+            raise ValueError(f"parameter 'planner/layers' = {self.layers} must decrease strictly, each factor a "
                              "multiple of the next, and end with 1")
         if len(self.keep) != len(self.layers) - 1 or min(self.keep, default=1) < 1:
-            raise ValueError(f"parameter 'keep' = {self.keep} needs {len(self.layers) - 1} values >= 1")
-        check_range("obstacle_score", self.obstacle_score, -1e6, 0.0)
-        check_range("continuity_weight", self.continuity_weight, 0.0, 1e6)
-        check_range("sweep_steps", self.sweep_steps, 1, 100)
-        check_range("fan_step", self.fan_step, math.radians(0.5), math.radians(30.0))
-        check_range("max_tilt", self.max_tilt, 0.0, math.radians(80.0))
-        check_range("min_gain", self.min_gain, 0.0, 1e9)
-        check_range("initial_overlap", self.initial_overlap, 0.0, 0.9)
+            raise ValueError(f"parameter 'planner/keep' = {self.keep} needs {len(self.layers) - 1} values >= 1")
+        check_range("planner/obstacle_score", self.obstacle_score, -1e6, 0.0)
+        check_range("planner/continuity_weight", self.continuity_weight, 0.0, 1e6)
+        check_range("planner/sweep_steps", self.sweep_steps, 1, 100)
+        check_range("planner/fan_step", self.fan_step, math.radians(0.5), math.radians(30.0))
+        check_range("planner/max_tilt", self.max_tilt, 0.0, math.radians(80.0))
+        check_range("planner/min_gain", self.min_gain, 0.0, 1e9)
+        check_range("planner/initial_overlap", self.initial_overlap, 0.0, 0.9)
 
 
 class Surface:
@@ -284,7 +284,7 @@ class Planner:
         fine = view.layer(1, pad)
         columns_x, columns_y = self._candidate_columns(voxel_map)
         if columns_x.size == 0 or columns_y.size == 0:
-            raise ValueError("parameter 'workspace_size' leaves no map column to place the probe on")
+            raise ValueError("parameter 'planner/workspace_size' leaves no map column to place the probe on")
         x_last, y_last = columns_x[-1], columns_y[-1]
         yaw_count = len(self.yaws)
 

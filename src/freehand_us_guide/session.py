@@ -45,17 +45,17 @@ class SessionConfig:
     completion: CompletionConfig = field(default_factory=CompletionConfig)
 
     def validate(self) -> None:
-        check_range("coverage_threshold", self.coverage_threshold, 0.0, 1.0)
+        check_range("session/coverage_threshold", self.coverage_threshold, 0.0, 1.0)
         if self.strategy not in STRATEGIES:
             raise ValueError(f"parameter 'session/strategy' = {self.strategy!r} must be one of {', '.join(STRATEGIES)}")
-        check_range("max_paths", self.max_paths, 0, 10000)
-        check_range("max_refine_paths", self.max_refine_paths, 0, 100)
-        check_range("refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
-        check_range("max_attempts", self.max_attempts, 1, 255)
-        check_range("refine_max_angle", self.refine_max_angle, 0.0, math.pi / 2)
-        check_range("completion/position_tolerance", self.completion.position_tolerance, 1e-4, 0.1)
-        check_range("completion/angle_tolerance", self.completion.angle_tolerance, 1e-3, math.pi)
-        check_range("completion/required_fraction", self.completion.required_fraction, 0.0, 1.0)
+        check_range("session/max_paths", self.max_paths, 0, 10000)
+        check_range("session/max_refine_paths", self.max_refine_paths, 0, 100)
+        check_range("session/refine_tilt", self.refine_tilt, 0.0, math.radians(45.0))
+        check_range("session/max_attempts", self.max_attempts, 1, 255)
+        check_range("session/refine_max_angle", self.refine_max_angle, 0.0, math.pi / 2)
+        check_range("session/completion/position_tolerance", self.completion.position_tolerance, 1e-4, 0.1)
+        check_range("session/completion/angle_tolerance", self.completion.angle_tolerance, 1e-3, math.pi)
+        check_range("session/completion/required_fraction", self.completion.required_fraction, 0.0, 1.0)
 
 
 @dataclass

@@ -49,6 +49,9 @@ def simulation_parameters(params: dict) -> SimulationParameters:
     return from_mapping(SimulationParameters, params, "~")
 
 
+MAX_FUTURE = 0.5   # s a pose may be stamped ahead of the clock (calculation_node's node/max_future)
+
+
 class SimulationNode:
     def __init__(self):
         self.probe = read_probe_setup()
@@ -79,6 +82,14 @@ class SimulationNode:
             rospy.logwarn_throttle(5.0, f"simulation_node: waiting for {self.probe.frames.map} → {self.true_frame}")
             return
         stamp = transform.header.stamp
+        ahead = (stamp - rospy.Time.now()).to_sec()
+        if ahead > MAX_FUTURE:
+            # tf2 keeps it as the newest pose and refuses every real one more than its cache older:
+            # forget it (static transforms stay), the tracker's next pose starts the frame's history again.
+            rospy.logwarn_throttle(2.0, f"simulation_node: dropped a pose of {self.true_frame} stamped {ahead:.1f} s "
+                                        "ahead of the clock")
+            self.tf.clear()
+            return
         if stamp <= self.last_stamp:
             return                      # no new pose since the last frame
         self.last_stamp = stamp

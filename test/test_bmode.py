@@ -8,7 +8,7 @@ from scipy.ndimage import maximum_filter
 
 from freehand_us_guide.config import from_mapping
 from freehand_us_guide.geometry import ImageGeometry, rot_y, upright_probe_pose
-from freehand_us_guide.simulation.bmode import BModeSimulator, RendererConfig, visible_voxels
+from freehand_us_guide.simulation.bmode import BModeSimulator, RendererConfig, visible_mask
 from freehand_us_guide.simulation.phantom import Phantom, load_phantom
 from freehand_us_guide.simulation.realism import rod_regions
 from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
@@ -216,7 +216,7 @@ def test_curvilinear_fan(phantom):
     assert image[mask].mean() > 15
 
 
-def test_visible_voxels_stop_at_an_obstacle():
+def test_the_visible_mask_stops_at_an_obstacle():
     phantom = Phantom.from_dict({
         "surface_z": SKIN,
         "bounds": {"min": [-0.07, -0.07, -0.17], "max": [0.07, 0.07, SKIN]},
@@ -227,7 +227,7 @@ def test_visible_voxels_stop_at_an_obstacle():
     })
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
     pose = upright_probe_pose(0.0, 0.001, SKIN, 0.0)  # image plane through voxel centres iy = 30
-    seen = visible_voxels(phantom, voxel_map, pose, GEOMETRY)
+    seen = visible_mask(phantom, voxel_map, pose, GEOMETRY)
     x, _, z = voxel_map.axis_centers()
     assert not np.delete(seen, 30, axis=1).any()
     plane = seen[:, 30, :]
@@ -238,7 +238,7 @@ def test_visible_voxels_stop_at_an_obstacle():
     assert not plane[np.ix_(shaded, z < -0.1145)].any()   # under it
     assert not plane[np.abs(x) > 0.031].any()             # outside the footprint
     lifted = upright_probe_pose(0.0, 0.001, SKIN + 2e-3, 0.0)
-    assert not visible_voxels(phantom, voxel_map, lifted, GEOMETRY).any()
+    assert not visible_mask(phantom, voxel_map, lifted, GEOMETRY).any()
 
 
 def test_renderer_config_validation():

@@ -8,7 +8,7 @@ from freehand_us_guide import voxel_state
 from freehand_us_guide.evaluation import metrics, report
 from freehand_us_guide.geometry import ImageGeometry, make_pose, rot_x, rot_z, upright_probe_pose
 from freehand_us_guide.planner import PlannerConfig
-from freehand_us_guide.simulation.bmode import visible_voxels
+from freehand_us_guide.simulation.bmode import visible_mask
 from freehand_us_guide.simulation.phantom import Phantom
 from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
 
@@ -72,13 +72,13 @@ def test_reachable_holds_what_every_admissible_pose_sees():
         x, y = rng.uniform(-0.02, 0.02, 2)
         yaw, tilt = rng.choice(admissible.yaws), rng.choice(admissible.tilts)
         pose = make_pose(rot_z(yaw) @ rot_x(tilt), [x, y, 0.0])
-        seen |= visible_voxels(phantom, voxel_map, pose, GEOMETRY)
+        seen |= visible_mask(phantom, voxel_map, pose, GEOMETRY)
     assert seen.sum() > 0.8 * voxel_map.size
     assert not (seen & ~reachable).any()
     # A face centre outside the workspace is not admissible: what only it sees is not reachable.
     wide = VoxelMap(RoiConfig(center=(0.0, 0.0, -0.01), size=(0.08, 0.08, 0.02), voxel_size=0.002))
     narrow = metrics.reachable_voxels(phantom, wide, GEOMETRY, poses(size=0.02))
-    far = visible_voxels(phantom, wide, upright_probe_pose(0.035, 0.035, 0.0, 0.0), GEOMETRY)
+    far = visible_mask(phantom, wide, upright_probe_pose(0.035, 0.035, 0.0, 0.0), GEOMETRY)
     assert far.sum() > 50 and not (far & narrow).any()
 
 

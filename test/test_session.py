@@ -88,6 +88,33 @@ def test_refine_paths_are_queued_and_done_after():
     assert session.complete_current("operator") is None and session.phase == Phase.DONE
 
 
+def test_the_blurred_phase_asks_about_sampled_targets_and_keeps_views_along_the_normal():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    voxel_map.state[10:14, 10:14, 5] = voxel_state.INCLUSION
+    voxel_map.blurred[10:14, 10:14, 5] = True                      # 16 blurred voxels
+    voxel_map.weak[0, 0, 0] = True
+    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(max_refine_paths=2))
+    session.phase = Phase.BLURRED
+    chosen = session.refine_queries(max_queries=5)
+    assert chosen.shape == (5, 3)
+    assert session.before_refine == {"blurred": 16, "weak": 1} and session.refine_targets.sum() == 16
+    assert session.refine_queries(max_queries=100).shape == (16, 3)
+    up = np.tile([0.0, 0.0, 1.0], (5, 1))
+    skin = chosen + [0.0, 0.0, 0.03]                               # straight above: along the normal
+    skin[:2] = chosen[:2] + [0.03, 0.0, 0.0]                       # beside: 90° off the normal
+    poses = np.array([make_pose(np.eye(3), p) for p in skin])
+    valid = np.array([True, True, True, True, False])
+    path = session.refine_from_estimates(chosen, valid, up, skin, poses)
+    assert path.kind == PathKind.REFINE
+    # Voxels 2 and 3 (one group: their poses lie within 1 cm) are what remains after the filters.
+    assert np.allclose(path.anchor[:3, 3], skin[2]) or np.allclose(path.anchor[:3, 3], skin[3])
+    assert path.expected_gain == 2.0 and session.refine_queue == []
+    none_valid = GuideSession(voxel_map, Planner(GEOMETRY))
+    none_valid.phase = Phase.BLURRED
+    assert none_valid.refine_from_estimates(chosen, np.zeros(5, bool), up, skin, poses) is None
+    assert none_valid.phase == Phase.DONE
+
+
 def test_a_refine_pose_at_the_tilt_limit_rocks_only_back_from_it():
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
     planner = Planner(GEOMETRY)

@@ -4,6 +4,16 @@ from __future__ import annotations
 import numpy as np
 
 from .scan_path import rotation_angle
+from .voxel_map import VoxelMap
+
+
+def sample_targets(voxel_map: VoxelMap, targets: np.ndarray, max_queries: int) -> np.ndarray:
+    """Centres of at most ``max_queries`` target voxels, evenly spread over them (the estimator's
+    service answers one query at a time; thousands suffice to find the few REFINE poses)."""
+    centres = voxel_map.centers_of(np.flatnonzero(targets))
+    if len(centres) <= max_queries:
+        return centres
+    return centres[np.linspace(0, len(centres) - 1, max_queries).astype(int)]
 
 
 def views_along_normal(voxels: np.ndarray, inner_normals: np.ndarray, skin_points: np.ndarray,

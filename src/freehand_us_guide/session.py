@@ -10,7 +10,7 @@ from enum import Enum
 
 import numpy as np
 
-from . import voxel_state
+from . import refine, voxel_state
 from .geometry import make_pose, rot_x
 from .planner import Planner
 from .scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
@@ -93,6 +93,8 @@ class GuideSession:
         # How often a completed path predicted each voxel visible while it stayed unknown: voxels in
         # shadows the images reveal but the map does not explain yet stop attracting the planner.
         self.attempts = np.zeros(voxel_map.shape, dtype=np.uint8)
+        self.before_refine: dict[str, int] | None = None    # blurred and weak voxels when that phase began
+        self.refine_targets: np.ndarray | None = None       # the blurred voxels then
 
     def _suggest(self, path: ScanPath, planning_time: float) -> ScanPath:
         self.current = path
@@ -174,6 +176,25 @@ class GuideSession:
         self._next_id += 1
         return self._suggest(path, self.last_planning_time)
 
+    def refine_queries(self, max_queries: int) -> np.ndarray:
+        """Phase BLURRED begins: note its blurred voxels (the targets) and return the centres to
+        ask the scan-plane estimator about. Weak voxels are not targets: a view along the surface
+        normal does not bring back a signal lost to attenuation (docs/scan_plane_estimator.md)."""
+        counts = self.map.counts()
+        self.before_refine = {"blurred": counts["blurred"], "weak": counts["weak"]}
+        self.refine_targets = self.map.blurred.copy()
+        return refine.sample_targets(self.map, self.refine_targets, max_queries)
+
+    def refine_from_estimates(self, voxels: np.ndarray, valid: np.ndarray, inner_normals: np.ndarray,
+                              skin_points: np.ndarray, probe_poses: np.ndarray) -> ScanPath | None:
+        """The estimator's answers for ``voxels`` → REFINE paths: the views within refine_max_angle
+        of the surface normal, grouped into at most max_refine_paths poses (the first suggested)."""
+        along = refine.views_along_normal(voxels, inner_normals, skin_points, self.config.refine_max_angle)
+        valid = np.asarray(valid, dtype=bool) & along
+        groups, counts = refine.group_poses(np.asarray(probe_poses).reshape(-1, 4, 4)[valid],
+                                            self.config.max_refine_paths)
+        return self.start_refine(groups, [float(c) for c in counts])
+
     def start_refine(self, probe_poses: list[np.ndarray], gains: list[float]) -> ScanPath | None:
         """Queue REFINE paths (a short rock about each pose) for the blurred phase; suggest the first.
 
@@ -211,6 +232,8 @@ class GuideSession:
                 "attempts": self.attempts.copy(),
                 "next_id": self._next_id,
                 "last_planning_time": self.last_planning_time,
+                "before_refine": None if self.before_refine is None else dict(self.before_refine),
+                "refine_targets": None if self.refine_targets is None else self.refine_targets.copy(),
                 "strategy": self.config.strategy,
                 "strategy_state": self.strategy.state()}
 
@@ -236,5 +259,7 @@ class GuideSession:
         session.attempts = attempts.copy()
         session._next_id = int(state["next_id"])
         session.last_planning_time = float(state["last_planning_time"])
+        session.before_refine = state["before_refine"]
+        session.refine_targets = None if state["refine_targets"] is None else np.asarray(state["refine_targets"], bool)
         session.strategy.restore(state["strategy_state"])
         return session

@@ -70,6 +70,10 @@ class VoxelMap:
     def top_z(self) -> float:
         return float(self.origin[2] + self.shape[2] * self.voxel_size)
 
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The map's lowest and highest corners (m): the region of interest as voxelised."""
+        return self.origin.copy(), self.origin + np.asarray(self.shape) * self.voxel_size
+
     def axis_centers(self) -> list[np.ndarray]:
         return [self.origin[a] + (np.arange(self.shape[a]) + 0.5) * self.voxel_size for a in range(3)]
 

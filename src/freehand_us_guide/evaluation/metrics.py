@@ -3,7 +3,7 @@
 The reachable set is what any admissible probe pose could show: the planner's candidate space
 (the probe face centre anywhere in the workspace square on the skin, the planner's yaws, tilts
 about the contact line in fan steps up to the maximum tilt), each image seen as
-``simulation.bmode.visible_voxels`` sees it (a beam reaches every voxel up to and including its
+``simulation.bmode.visible_mask`` sees it (a beam reaches every voxel up to and including its
 first obstacle sample, to the image depth). Voxels outside it cannot be known by any strategy,
 so coverage is scored against it. The under-obstacle region is every voxel with an obstacle
 voxel above it in its column of the true voxel states: what guidance has to look under.
@@ -125,7 +125,7 @@ def reachable_voxels(phantom: Phantom, voxel_map: VoxelMap, geometry: ImageGeome
     Linear probes only (every beam runs straight down the probe). For each yaw and tilt the image
     planes of all face centres in the workspace are swept half a voxel apart across the elevation;
     the planes of centres along one line of the image form one long plane, sampled half a voxel
-    apart along it and along the beams, as ``visible_voxels`` samples a single image. Obstacle
+    apart along it and along the beams, as ``visible_mask`` samples a single image. Obstacle
     material is looked up on the phantom's region grid of ``obstacle_cell`` (the renderer's).
     """
     if geometry.kind != "linear":

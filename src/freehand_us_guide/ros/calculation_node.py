@@ -29,7 +29,6 @@ from freehand_us_guide.cfg import AnalysisConfig as AnalysisTuning, SessionConfi
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 from freehand_us_guide.srv import ConfirmPath, ConfirmPathResponse, EstimateScanPlane, EstimateScanPlaneRequest
 
-from .. import refine
 from ..geometry import ImageGeometry
 from ..image_analysis import ImageAnalyzer
 from ..io.tracked_frames import sweep_roi
@@ -43,8 +42,8 @@ from ..session import GuideSession, Phase
 from ..summary import write_summary
 from ..voxel_map import RoiConfig, VoxelMap
 from . import markers
-from .conversions import (InvalidInput, diagnostics, image_to_array, labelled_cloud, pose_to_matrix,
-                          points_to_cloud, scan_path_to_msg, scan_path_to_path)
+from .conversions import (InvalidInput, diagnostics, image_to_array, labelled_cloud, points_to_cloud,
+                          scan_path_to_msg, scan_path_to_path, scan_plane_estimates)
 from .bag_io import recorded_inputs
 from .params import CalculationNodeConfig, calculation_config, read_config, read_probe_setup
 from .tracking import TrackedTransforms
@@ -128,8 +127,6 @@ class CalculationNode:
         self.coverage_log: list[tuple[float, float]] = []
         self.latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self.results_written = False
-        self.before_refine: dict[str, int] | None = None   # blurred and weak voxels when that phase began
-        self.refine_targets: np.ndarray | None = None
 
         self.session_dir, resume_asked = session_folder(node)
         self.store = SessionStore(self.session_dir, report=lambda path, reason: rospy.logwarn(
@@ -197,8 +194,6 @@ class CalculationNode:
                            if reason in self.drops})
         self.images_registered = int(extras["images_registered"])
         self.last_stamp = rospy.Time(nsecs=int(extras["last_stamp_ns"]))
-        self.before_refine = extras["before_refine"]
-        self.refine_targets = extras["refine_targets"]
         self.resumed_from = str(path)
         current = session.current
         rospy.loginfo(f"resumed the session in {self.session_dir} from {path}: phase {session.phase.value}, "
@@ -209,7 +204,6 @@ class CalculationNode:
         """A snapshot now (cheap); the store writes it on its own thread (atomically)."""
         extras = {"coverage_log": self.coverage_log, "drops": dict(self.drops),
                   "images_registered": self.images_registered, "last_stamp_ns": self.last_stamp.to_nsec(),
-                  "before_refine": self.before_refine, "refine_targets": self.refine_targets,
                   "roi_auto": self.config.node.roi_auto}
         self.store.save_async(snapshot(self.session, extras))
 
@@ -486,8 +480,7 @@ class CalculationNode:
         pose = self._lookup_pose(stamp, arrival, recorded)
         if pose is None:
             return None
-        lo = self.map.origin
-        hi = lo + np.asarray(self.map.shape) * self.map.voxel_size
+        lo, hi = self.map.bounds()
         distance = np.linalg.norm(np.maximum(0.0, np.maximum(lo - pose[:3, 3], pose[:3, 3] - hi)))
         if distance > self.config.node.max_pose_distance:
             raise InvalidInput("pose_outside", f"probe {distance:.3f} m away from the region of interest")
@@ -597,17 +590,12 @@ class CalculationNode:
         self._save_state()
 
     def _start_blurred_phase(self):
-        counts = self.map.counts()
-        self.before_refine = {"blurred": counts["blurred"], "weak": counts["weak"]}
-        # Weak voxels are not targets: a view along the surface normal does not bring back a signal
-        # lost to attenuation (docs/scan_plane_estimator.md).
-        self.refine_targets = self.map.blurred.copy()
-        blurred = self.map.centers_of(np.flatnonzero(self.refine_targets))
-        if len(blurred) == 0:
+        """The session chooses the blurred voxels and makes the REFINE paths; the node asks the
+        scan-plane estimator about them."""
+        chosen = self.session.refine_queries(self.config.node.blurred_queries)
+        if len(chosen) == 0:
             rospy.loginfo("no blurred voxels: nothing to re-aim at")
             return self.session.start_refine([], [])
-        count = min(len(blurred), self.config.node.blurred_queries)
-        chosen = blurred[np.linspace(0, len(blurred) - 1, count).astype(int)]
         service = "guide/estimate_scan_plane"
         try:
             rospy.wait_for_service(service, timeout=self.config.node.estimator_timeout)
@@ -616,17 +604,12 @@ class CalculationNode:
                 voxels=[Point(*c) for c in chosen.tolist()], viewpoint=Point(*map(float, viewpoint))))
         except (rospy.ROSException, rospy.ServiceException) as error:
             rospy.logwarn(f"blurred phase skipped: the scan_plane_estimator service '{service}' is not available "
-                          f"({error}); start scan_plane_estimator_node to re-aim at {len(blurred)} blurred voxels")
+                          f"({error}); start scan_plane_estimator_node to re-aim at {len(chosen)} blurred voxels")
             return self.session.start_refine([], [])
-        valid = np.array(response.valid, dtype=bool)
-        normals = np.array([[v.x, v.y, v.z] for v in response.inner_normal]).reshape(-1, 3)
-        skin = np.array([[p.x, p.y, p.z] for p in response.skin_point]).reshape(-1, 3)
-        valid &= refine.views_along_normal(chosen, normals, skin, self.session.config.refine_max_angle)
-        poses = [pose_to_matrix(p) for p, ok in zip(response.probe_pose, valid) if ok]
-        groups, counts = refine.group_poses(np.array(poses).reshape(-1, 4, 4), self.session.config.max_refine_paths)
-        rospy.loginfo(f"blurred phase: {len(poses)} of {len(chosen)} blurred voxels have a scan plane; "
-                      f"{len(groups)} REFINE paths")
-        return self.session.start_refine(groups, [float(c) for c in counts])
+        path = self.session.refine_from_estimates(chosen, *scan_plane_estimates(response))
+        rospy.loginfo(f"blurred phase: {sum(response.valid)} of {len(chosen)} blurred voxels have a scan plane; "
+                      f"{len(self.session.refine_queue) + (path is not None)} REFINE paths")
+        return path
 
     def _finish(self) -> None:
         self.done_button.clear()
@@ -637,16 +620,16 @@ class CalculationNode:
         if self.config.node.results_dir and not self.results_written:
             # The labelmap first: summary.json's arrival tells a watcher that the session's files are all there.
             os.makedirs(self.config.node.results_dir, exist_ok=True)
+            targets = self.session.refine_targets
             labelmap, colours = export_guidance_labelmap(
                 self.map, os.path.join(self.config.node.results_dir, "guidance"))
             json_path, png_path = write_summary(
                 self.config.node.results_dir, coverage_log=self.coverage_log, records=self.session.records,
                 drops=dict(self.drops), counts=counts, phase=self.session.phase.value,
                 extra={"voxel_size": self.map.voxel_size, "images_registered": self.images_registered,
-                       "before_refine": self.before_refine,
-                       "refine_targets": None if self.refine_targets is None else int(self.refine_targets.sum()),
-                       "refine_targets_left": (None if self.refine_targets is None
-                                               else int((self.refine_targets & self.map.blurred).sum())),
+                       "before_refine": self.session.before_refine,
+                       "refine_targets": None if targets is None else int(targets.sum()),
+                       "refine_targets_left": None if targets is None else int((targets & self.map.blurred).sum()),
                        "given_up_voxels": int(self.session.given_up.sum())})
             self.results_written = True
             rospy.loginfo(f"results written: {labelmap} with {colours} (3D Slicer), {json_path}, {png_path}")

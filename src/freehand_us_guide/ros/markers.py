@@ -18,12 +18,13 @@ from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import InteractiveMarker, InteractiveMarkerControl, Marker, MarkerArray
 
 from .. import voxel_state
-from ..geometry import ImageGeometry, quaternion_from_matrix
+from ..geometry import ImageGeometry
 from ..probe import Frames
 from ..scan_path import ScanPath
 from ..session import GuideSession, Phase
 from ..validation import check_range
 from ..voxel_map import VoxelMap
+from .conversions import matrix_to_pose
 
 PROBE_MESH = "package://freehand_us_guide/meshes/probe.stl"
 
@@ -95,11 +96,6 @@ def voxel_layers(voxel_map: VoxelMap, background_stride: int) -> np.ndarray:
     return layers
 
 
-def _pose(matrix: np.ndarray) -> Pose:
-    x, y, z, w = quaternion_from_matrix(matrix[:3, :3])
-    return Pose(position=Point(*map(float, matrix[:3, 3])), orientation=Quaternion(x, y, z, w))
-
-
 def _at(position=(0.0, 0.0, 0.0)) -> Pose:
     """Identity orientation (a zero quaternion would make RViz warn and drop the marker)."""
     return Pose(position=Point(*map(float, position)), orientation=Quaternion(0.0, 0.0, 0.0, 1.0))
@@ -122,7 +118,7 @@ def _points(xyz: np.ndarray) -> list[Point]:
 
 def _mesh(ns: str, marker_id: int, pose: np.ndarray, colour: ColorRGBA, frame: str, stamp) -> Marker:
     marker = _marker(ns, marker_id, Marker.MESH_RESOURCE, frame, stamp, colour)
-    marker.pose = _pose(pose)
+    marker.pose = matrix_to_pose(pose)
     marker.mesh_resource = PROBE_MESH
     return marker
 
@@ -158,8 +154,7 @@ def image_plane_markers(image: ImageGeometry, frame: str, stamp) -> list[Marker]
 
 def roi_marker(voxel_map: VoxelMap, frame: str, stamp) -> Marker:
     """The edges of the region of interest, so that the map has a shape before any voxel is known."""
-    lo = voxel_map.origin
-    hi = lo + np.asarray(voxel_map.shape) * voxel_map.voxel_size
+    lo, hi = voxel_map.bounds()
     corners = np.array([[(lo, hi)[(c >> a) & 1][a] for a in range(3)] for c in range(8)])
     edges = [(c, c | 1 << a) for c in range(8) for a in range(3) if not c >> a & 1]
     marker = _marker("roi", 0, Marker.LINE_LIST, frame, stamp, ROI_COLOUR, (0.0005, 0.0, 0.0))
@@ -366,8 +361,8 @@ class GuideDisplay:
             lines.append("scan complete")
         else:
             lines.append("planning the next sweep")
-        top = voxel_map.origin + np.asarray(voxel_map.shape) * voxel_map.voxel_size
-        centre = voxel_map.origin + 0.5 * np.asarray(voxel_map.shape) * voxel_map.voxel_size
+        low, top = voxel_map.bounds()
+        centre = 0.5 * (low + top)
         marker = _marker("status", 0, Marker.TEXT_VIEW_FACING, self.frames.map, stamp, TEXT_COLOUR,
                          (0.0, 0.0, self.config.text_height))
         marker.pose = _at((centre[0], centre[1], top[2] + 0.14))

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pathlib
 
 from ..config import from_mapping, load_yaml
-from .bmode import BModeSimulator, RendererConfig, scan_line_layout, visible_voxels
+from .bmode import BModeSimulator, RendererConfig, scan_line_layout, visible_mask
 from .operator import OperatorConfig, SimulatedOperator
 from .phantom import Material, Phantom, load_phantom
 
-__all__ = ["BModeSimulator", "RendererConfig", "scan_line_layout", "visible_voxels",
+__all__ = ["BModeSimulator", "RendererConfig", "scan_line_layout", "visible_mask",
            "OperatorConfig", "SimulatedOperator", "Material", "Phantom", "load_phantom",
            "load_simulation_config"]
 

@@ -470,7 +470,7 @@ class BModeSimulator:
         return impulses
 
 
-def visible_voxels(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
+def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
                    geometry: ImageGeometry = ImageGeometry(), coupling_gap: float = 1.0e-3) -> np.ndarray:
     """Voxels of the map the image from ``probe_pose`` observes: inside the image footprint and
     reached by a beam before it enters obstacle material (the first obstacle sample counts,

@@ -8,6 +8,7 @@ set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 
 find_package(catkin REQUIRED COMPONENTS
+  diagnostic_msgs
   dynamic_reconfigure geometry_msgs message_generation pcl_conversions roscpp rospy sensor_msgs std_msgs std_srvs
   tf2_eigen tf2_ros visualization_msgs)
 find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree)  # what src/ and include/ include (test_package_xml)

@@ -43,6 +43,7 @@
   <exec_depend>genpy</exec_depend>
   <exec_depend>rosgraph</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <build_depend>diagnostic_msgs</build_depend>  <!-- scan_plane_estimator_node publishes /diagnostics -->
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>roslaunch</exec_depend>
   <exec_depend>catkin</exec_depend>

@@ -9,3 +9,7 @@ workspace_centre_x: 0.0
 workspace_centre_y: 0.0
 image_depth: 0.0687          # m, 459 rows × 0.15 mm
 max_tilt: 1.0471975511965976 # rad, 60°, as the planner's: largest angle between probe axis and skin normal
+# Input limits (docs/scan_plane_estimator.md, "Bad input"):
+max_queries: 10000           # voxels per estimate_scan_plane request; more: refused (guide.yaml sends ≤ node/blurred_queries, 5000)
+max_cloud_points: 1000000    # points per inner or skin cloud; more: refused as too_large
+cloud_queue_size: 10         # clouds waiting per topic while one is processed

@@ -533,17 +533,17 @@ CloudReading readCloud(const CloudLayout& layout, std::size_t max_points)
 {
   const std::uint64_t points = std::uint64_t{ layout.width } * layout.height;  // < 2^64: no overflow
   if (points > max_points)
-    return refused(CloudProblem::kTooLarge, std::to_string(layout.width) + " × " + std::to_string(layout.height) +
+    return refused(CloudProblem::kTooLarge, std::to_string(layout.width) + " x " + std::to_string(layout.height) +
                                                 " points, at most " + std::to_string(max_points));
   const std::uint64_t row_bytes = std::uint64_t{ layout.width } * layout.point_step;
   if (layout.row_step < row_bytes)
     return refused(CloudProblem::kBadRowStep, "row_step " + std::to_string(layout.row_step) + " < width " +
-                                                  std::to_string(layout.width) + " × point_step " +
+                                                  std::to_string(layout.width) + " x point_step " +
                                                   std::to_string(layout.point_step));
   const std::uint64_t expected = std::uint64_t{ layout.height } * layout.row_step;
   if (layout.data_size != expected || (layout.data_size > 0 && !layout.data))
     return refused(CloudProblem::kBadDataSize, std::to_string(layout.data_size) + " data bytes, height " +
-                                                   std::to_string(layout.height) + " × row_step " +
+                                                   std::to_string(layout.height) + " x row_step " +
                                                    std::to_string(layout.row_step) + " = " + std::to_string(expected));
   CloudReading reading;
   reading.cloud.reset(new Cloud);
@@ -572,7 +572,7 @@ CloudReading readCloud(const CloudLayout& layout, std::size_t max_points)
     if (found->datatype != kFloat32 || found->count != 1)
       return refused(CloudProblem::kBadFieldType, std::string("'") + names[axis] + "' has datatype " +
                                                       std::to_string(found->datatype) + " and count " +
-                                                      std::to_string(found->count) + ", not FLOAT32 (7) × 1");
+                                                      std::to_string(found->count) + ", not FLOAT32 (7) x 1");
     if (std::uint64_t{ found->offset } + sizeof(float) > layout.point_step)
       return refused(CloudProblem::kBadFieldOffset, std::string("'") + names[axis] + "' at offset " +
                                                         std::to_string(found->offset) + " + 4 > point_step " +
@@ -599,9 +599,10 @@ CloudReading readCloud(const CloudLayout& layout, std::size_t max_points)
       }
       for (int axis = 0; axis < 3; ++axis)
         if (std::abs(xyz[axis]) > kMaxCoordinate)
-          return refused(CloudProblem::kOutOfRange, "point " + std::to_string(row * layout.width + column) + " has " +
-                                                        names[axis] + " = " + std::to_string(xyz[axis]) +
-                                                        " m, beyond ±" + std::to_string(static_cast<int>(kMaxCoordinate)) + " m");
+          return refused(CloudProblem::kOutOfRange,
+                         "point " + std::to_string(row * layout.width + column) + " has " + names[axis] + " = " +
+                             std::to_string(xyz[axis]) + " m, beyond +-" +
+                             std::to_string(static_cast<int>(kMaxCoordinate)) + " m");
       reading.cloud->push_back(pcl::PointXYZ(xyz[0], xyz[1], xyz[2]));
     }
   }

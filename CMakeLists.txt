@@ -49,6 +49,7 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_scan_plane_estimator test/test_scan_plane_estimator.cpp)
   target_link_libraries(test_scan_plane_estimator scan_plane_estimator)
   add_rostest(test/scan_plane_estimator.test DEPENDENCIES scan_plane_estimator_node)
+  add_rostest(test/estimator_fuzz.test DEPENDENCIES scan_plane_estimator_node)
 endif()
 # --- end scan_plane_estimator ---
 

@@ -2,6 +2,7 @@
 refused, and every shipped config still loads (config.from_mapping and the configs built with it)."""
 import copy
 import dataclasses
+import functools
 import json
 import pathlib
 
@@ -228,12 +229,13 @@ def test_a_saved_region_of_interest_loads_as_it_was_configured(tmp_path):
     roi = from_mapping(RoiConfig, {"center": [0, 0.01, -0.12], "size": [0.05, 0.04, 0.03], "voxel_size": 0.001,
                                    "priority_boxes": [[-0.01, -0.01, -0.13, 0.01, 0.01, -0.11]]}, "roi")
     saved = json.loads(json.dumps(dataclasses.asdict(roi)))
-    assert from_mapping(RoiConfig, saved, "roi") == RoiConfig.from_dict(saved) == roi
+    assert from_mapping(RoiConfig, saved, "roi") == roi
     assert roi.priority_boxes == ((-0.01, -0.01, -0.13, 0.01, 0.01, -0.11),)
     save_map(tmp_path / "map.npz", VoxelMap(roi))
     assert load_map(tmp_path / "map.npz").config == roi
-    assert refusal(RoiConfig.from_dict, {**saved, "colour": 1}).startswith("parameter 'roi/colour' = 1: unknown")
-    assert refusal(RoiConfig.from_dict, {**saved, "center": [0, 0]}).startswith(
+    saved_roi = functools.partial(from_mapping, RoiConfig, section="roi")
+    assert refusal(saved_roi, {**saved, "colour": 1}).startswith("parameter 'roi/colour' = 1: unknown")
+    assert refusal(saved_roi, {**saved, "center": [0, 0]}).startswith(
         "parameter 'roi/center' = [0, 0]: a list of 3 numbers")
 
 

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import voxel_state
-from .config import from_mapping
 from .validation import check_range
 
 
@@ -34,13 +33,6 @@ class RoiConfig:
             if len(box) != 6:
                 raise ValueError(f"parameter 'roi/priority_boxes' entry {box} needs 6 values "
                                  "[xmin, ymin, zmin, xmax, ymax, zmax] (m)")
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "RoiConfig":
-        """The config saved as JSON (``dataclasses.asdict``), checked as the ``roi`` parameters are:
-        ``config.from_mapping(RoiConfig, values, "roi")``, which new code calls directly (this name
-        stays while ros/calculation_node.py's resume uses it)."""
-        return from_mapping(cls, values, "roi")
 
 
 class VoxelMap:

@@ -29,6 +29,7 @@ from freehand_us_guide.cfg import AnalysisConfig as AnalysisTuning, SessionConfi
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 from freehand_us_guide.srv import ConfirmPath, ConfirmPathResponse, EstimateScanPlane, EstimateScanPlaneRequest
 
+from ..config import from_mapping
 from ..geometry import ImageGeometry
 from ..image_analysis import ImageAnalyzer
 from ..io.tracked_frames import sweep_roi
@@ -180,7 +181,7 @@ class CalculationNode:
     def _resume(self, state: SessionState, path) -> None:
         extras = state.extras
         auto = bool(extras["roi_auto"])
-        planner_config = self._planner_for(RoiConfig.from_dict(state.roi)) if auto else self.config.planner
+        planner_config = self._planner_for(from_mapping(RoiConfig, state.roi, "roi")) if auto else self.config.planner
         try:
             session = restore_session(state, Planner(self.geometry, planner_config), self.config.session,
                                       roi=None if auto else self.config.roi, clock=rospy.get_time)

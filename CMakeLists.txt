@@ -9,7 +9,7 @@ set(CMAKE_CXX_STANDARD_REQUIRED ON)
 
 find_package(catkin REQUIRED COMPONENTS
   diagnostic_msgs
-  dynamic_reconfigure geometry_msgs message_generation pcl_conversions roscpp rospy sensor_msgs std_msgs std_srvs
+  dynamic_reconfigure geometry_msgs message_generation roscpp rospy sensor_msgs std_msgs std_srvs
   tf2_eigen tf2_ros visualization_msgs)
 find_package(PCL 1.13 REQUIRED COMPONENTS common kdtree)  # what src/ and include/ include (test_package_xml)
 find_package(Eigen3 REQUIRED)
@@ -24,7 +24,7 @@ generate_dynamic_reconfigure_options(cfg/Analysis.cfg cfg/Session.cfg)   # calcu
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES scan_plane_estimator
-  CATKIN_DEPENDS dynamic_reconfigure geometry_msgs message_runtime pcl_conversions roscpp rospy sensor_msgs std_msgs
+  CATKIN_DEPENDS dynamic_reconfigure geometry_msgs message_runtime roscpp rospy sensor_msgs std_msgs
                  std_srvs tf2_eigen tf2_ros visualization_msgs
   DEPENDS EIGEN3 PCL)
 

@@ -19,7 +19,7 @@ APT_PACKAGES := \
   python3-std-msgs libstd-msgs-dev python3-std-srvs libstd-srvs-dev \
   python3-geometry-msgs libgeometry-msgs-dev python3-sensor-msgs libsensor-msgs-dev \
   python3-visualization-msgs libvisualization-msgs-dev \
-  libpcl-dev libpcl-conversions-dev libeigen3-dev libopencv-dev googletest libgtest-dev \
+  libpcl-dev libeigen3-dev libopencv-dev googletest libgtest-dev \
   python3-numpy python3-scipy python3-numba python3-yaml python3-opencv python3-nibabel \
   python3-matplotlib python3-pil python3-pytest python3-nose python3-flake8 catkin-lint \
   rviz xvfb xauth x11-utils imagemagick libgl1-mesa-dri \

@@ -31,7 +31,6 @@
   <depend>visualization_msgs</depend>
   <depend>tf2_ros</depend>
   <depend>tf2_eigen</depend>
-  <depend>pcl_conversions</depend>
   <depend>dynamic_reconfigure</depend>  <!-- calculation_node's analysis and session thresholds, live -->
 
   <!-- Python imports, subprocesses and launch-file nodes; test/test_package_xml.py checks them -->

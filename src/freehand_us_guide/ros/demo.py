@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_HOME", os.path.join(args.results, "ros_home"))
     command = ["roslaunch", "--wait", "freehand_us_guide", "guide.launch", "rviz:=false",
                f"voxel_size:={args.voxel_size}", f"seed:={args.seed}", f"results_dir:={args.results}",
-               f"record:={'false' if args.no_record else 'true'}", f"sessions:={os.path.join(args.results, 'sessions')}"]
+               f"record:={'false' if args.no_record else 'true'}",
+               f"sessions:={os.path.join(args.results, 'sessions')}"]
     log_path = os.path.join(args.results, "launch.log")
     print(f"demo: starting the simulated session (voxel {args.voxel_size * 1000:.0f} mm, seed {args.seed}); "
           f"ROS log in {log_path}", flush=True)

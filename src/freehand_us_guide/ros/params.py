@@ -35,7 +35,7 @@ class CalculationNodeConfig:
     roi_auto_idle: float = 1.0       # s without a new image that also decides it (a recording ended)
     roi_auto_margin: float = 0.01    # m added around the sweep on every side
     map_period: float = 2.0          # s between guide/voxel_map clouds (only while subscribed; 0: never)
-    session_dir: str = ""            # the session's state and recording ("": a new folder under ~/.ros/freehand_us_guide/sessions)
+    session_dir: str = ""            # state and recording ("": a new folder in ~/.ros/freehand_us_guide/sessions)
     resume: str = ""                 # a session folder of an earlier run to continue ("" or "false": fresh)
     save_period: float = 5.0         # s between state saves (and after every path)
 

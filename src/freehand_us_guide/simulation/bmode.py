@@ -471,7 +471,7 @@ class BModeSimulator:
 
 
 def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
-                   geometry: ImageGeometry = ImageGeometry(), coupling_gap: float = 1.0e-3) -> np.ndarray:
+                 geometry: ImageGeometry = ImageGeometry(), coupling_gap: float = 1.0e-3) -> np.ndarray:
     """Voxels of the map the image from ``probe_pose`` observes: inside the image footprint and
     reached by a beam before it enters obstacle material (the first obstacle sample counts,
     its bright top is seen). Nothing is seen without coupling (face > ``coupling_gap`` above

@@ -73,6 +73,7 @@ if(CATKIN_ENABLE_TESTING)
     COMMAND "env FREEHAND_US_GUIDE_INTEGRATION=1 /usr/bin/python3 -m pytest ${PROJECT_SOURCE_DIR}/test/integration -q -p no:cacheprovider --junitxml=${EVALUATION_XML}"
     WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
   add_rostest(test/bad_inputs.test)
+  add_rostest(test/fuzz.test)
   add_rostest(test/guide_session.test)
   add_rostest(test/blurred_phase.test)
   add_rostest(test/rviz_screenshot.test)

@@ -48,6 +48,8 @@ def test_rss_summary_starts_after_warmup_and_fits_a_slope():
     assert summary["growth"] == pytest.approx(5.35)
     assert summary["slope_per_h"] == pytest.approx(36.0)
     assert summary["max"] == pytest.approx(350.55)
+    # medians of 60…115 s and 540…595 s
+    assert summary["median_growth"] == pytest.approx(0.01 * (567.5 - 87.5))
     assert soak.rss_summary([(1.0, 10.0)], warmup=60.0)["growth"] == 0.0   # shorter than the warm-up
     assert soak.rss_summary([(1.0, 10.0)], warmup=60.0)["slope_per_h"] is None
 

@@ -122,17 +122,22 @@ def run_queue_wait(pid: int) -> float:
     return total / 1e9
 
 
-def rss_summary(samples: list[tuple[float, float]], warmup: float) -> dict:
+def rss_summary(samples: list[tuple[float, float]], warmup: float, window: float = 60.0) -> dict:
     """RSS figures (MB) from (elapsed s, MB) samples: start is the first sample at or after warm-up,
-    end the last; the slope is a least-squares line through the samples after warm-up, MB/h."""
+    end the last; the slope is a least-squares line through the samples after warm-up, MB/h; the
+    median growth compares the medians of the first and the last ``window`` s after warm-up (big
+    temporaries come and go between samples)."""
     after = [(t, mb) for t, mb in samples if t >= warmup] or samples[-1:]
     if not after:
         return {}
     times = np.array([t for t, _ in after])
     values = np.array([mb for _, mb in after])
     slope = float(np.polyfit(times, values, 1)[0]) * 3600.0 if len(after) >= 3 and np.ptp(times) > 0 else None
+    first = float(np.median(values[times < times[0] + window]))
+    last = float(np.median(values[times > times[-1] - window]))
     return {"start": float(values[0]), "end": float(values[-1]), "growth": float(values[-1] - values[0]),
-            "max": float(max(mb for _, mb in samples)), "slope_per_h": slope, "samples": len(after)}
+            "max": float(max(mb for _, mb in samples)), "slope_per_h": slope, "samples": len(after),
+            "median_growth": last - first}
 
 
 def goals_met(result: dict) -> dict:
@@ -187,6 +192,100 @@ def node_tree(commit: str) -> tuple[pathlib.Path, str]:
         (package / generated).symlink_to(built / generated)
     (folder / "complete").touch()
     return folder / "scripts" / "calculation_node", str(folder / "src")
+
+
+# Runs a node script under tracemalloc; a thread dumps a snapshot (and the traced total) every period.
+TRACEMALLOC_WRAPPER = """
+import runpy, sys, threading, time, tracemalloc
+script, folder, period = sys.argv[1], sys.argv[2], float(sys.argv[3])
+sys.argv = [script] + sys.argv[4:]
+tracemalloc.start(8)
+started = time.monotonic()
+def dump():
+    while True:
+        time.sleep(period)
+        tracemalloc.take_snapshot().dump(f"{folder}/{time.monotonic() - started:08.1f}.snapshot")
+threading.Thread(target=dump, daemon=True).start()
+runpy.run_path(script, run_name="__main__")
+"""
+
+
+# Runs calculation_node with its main-loop steps and the core calls under them timed (wall and
+# thread CPU); writes the figures, and every call slower than 50 ms, as JSON when it ends.
+TIMING_WRAPPER = """
+import atexit, collections, functools, importlib, json, runpy, sys, threading, time
+script, out = sys.argv[1], sys.argv[2]
+sys.argv = [script] + sys.argv[3:]
+TARGETS = ["freehand_us_guide.ros.calculation_node:CalculationNode." + name for name in (
+    "_process_image", "_register", "_pose_at", "_complete", "_answer_confirms", "_track_pose",
+    "_publish_status", "_publish_markers", "_publish_voxel_map", "_save_state", "_on_image", "_on_tf")] + [
+    "freehand_us_guide.registration:Registrar.register", "freehand_us_guide.image_analysis:ImageAnalyzer.analyze",
+    "freehand_us_guide.session:GuideSession.complete_current", "freehand_us_guide.ros.markers:GuideDisplay.markers",
+    "freehand_us_guide.voxel_map:VoxelMap.counts", "freehand_us_guide.voxel_map:VoxelMap.coverage"]
+stats = collections.defaultdict(lambda: [0, 0.0, 0.0, 0.0])     # calls, wall s, CPU s, max wall s
+slow = []
+started = time.monotonic()
+def wrap(target):
+    module, _, path = target.partition(":")
+    owner_name, name = path.split(".")
+    owner = getattr(importlib.import_module(module), owner_name)
+    original = getattr(owner, name, None)
+    if original is None:
+        return
+    label = owner_name + "." + name
+    @functools.wraps(original)
+    def timed(*args, **kwargs):
+        wall, cpu = time.perf_counter(), time.thread_time()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            wall, cpu = time.perf_counter() - wall, time.thread_time() - cpu
+            entry = stats[label]
+            entry[0] += 1; entry[1] += wall; entry[2] += cpu; entry[3] = max(entry[3], wall)
+            if wall > 0.05 and len(slow) < 5000:
+                slow.append((round(time.monotonic() - started, 2), label, round(wall * 1e3, 1), round(cpu * 1e3, 1)))
+    setattr(owner, name, timed)
+import os
+if os.environ.get("BENCH_SOAK_FAST_COUNTS"):     # the experiment of docs/benchmarks.md: counts by state
+    import numpy as np
+    from freehand_us_guide import voxel_state
+    from freehand_us_guide.voxel_map import VoxelMap
+    def counts(self):
+        result = {name: int(np.count_nonzero(self.state == value)) for value, name in voxel_state.NAMES.items()}
+        result["blurred"] = int(np.count_nonzero(self.blurred))
+        result["weak"] = int(np.count_nonzero(self.weak))
+        return result
+    VoxelMap.counts = counts
+for target in TARGETS:
+    wrap(target)
+def dump():
+    figures = {label: {"calls": c, "wall_ms_mean": round(1e3 * w / c, 3), "cpu_ms_mean": round(1e3 * u / c, 3),
+                       "wall_ms_max": round(1e3 * m, 1), "wall_s": round(w, 2), "cpu_s": round(u, 2)}
+               for label, (c, w, u, m) in sorted(stats.items()) if c}
+    with open(out, "w") as f:
+        json.dump({"figures": figures, "slow_calls": len(slow),
+                   "slowest": sorted(slow, key=lambda s: -s[2])[:25], "slow": slow[:400]}, f)
+atexit.register(dump)
+runpy.run_path(script, run_name="__main__")
+"""
+
+
+def tracemalloc_growth(folder: pathlib.Path, warmup: float, top: int = 8) -> dict:
+    """Python allocations of the node: traced MB in the first snapshot after warm-up and the last,
+    and the source lines that grew most between them."""
+    import tracemalloc
+
+    snapshots = sorted(folder.glob("*.snapshot"))
+    if len(snapshots) < 2:
+        return {"snapshots": len(snapshots)}
+    after = [s for s in snapshots if float(s.stem) >= warmup] or snapshots[-2:]
+    first, last = (tracemalloc.Snapshot.load(str(s)) for s in (after[0], snapshots[-1]))
+    total = [sum(stat.size for stat in snap.statistics("filename")) / 2 ** 20 for snap in (first, last)]
+    growth = last.compare_to(first, "lineno")[:top]
+    return {"from_s": float(after[0].stem), "to_s": float(snapshots[-1].stem),
+            "traced_mb": [round(total[0], 2), round(total[1], 2)],
+            "top_growth": [f"{stat.traceback[0].filename.rsplit('/', 2)[-1]}:{stat.traceback[0].lineno} "
+                           f"{stat.size_diff / 2 ** 10:+.0f} kB ({stat.count_diff:+d} blocks)" for stat in growth]}
 
 
 def node_source(commit: str | None) -> dict:
@@ -315,6 +414,17 @@ def soak_main(argv: list[str]) -> int:
     parser.add_argument("--node-commit", default=None, metavar="REV",
                         help="run the calculation_node of this git commit (its src/ extracted to the scratch "
                              "folder, with the built messages) instead of the working tree's")
+    parser.add_argument("--node-nice", type=int, default=0,
+                        help="start the node at this nice value (negative: before the others' processes; a "
+                             "diagnosis of CPU contention, needs root)")
+    parser.add_argument("--node-env", action="append", default=[], metavar="KEY=VALUE",
+                        help="environment of the node only, e.g. MALLOC_ARENA_MAX=2 (repeatable)")
+    parser.add_argument("--tracemalloc", type=float, default=0.0, metavar="PERIOD",
+                        help="trace the node's Python allocations and dump a snapshot every PERIOD s into "
+                             "the scratch folder (kept; costs CPU); the JSON names the biggest growth")
+    parser.add_argument("--node-timing", action="store_true",
+                        help="time the node's main-loop steps (its methods wrapped at start, the file "
+                             "untouched): calls, wall and CPU time, each call over 50 ms; into the JSON")
     parser.add_argument("--profile", type=pathlib.Path, default=None,
                         help="run the node under cProfile and write its stats here (costs latency)")
     parser.add_argument("--keep", action="store_true", help="keep the scratch folder (logs, session)")
@@ -375,11 +485,28 @@ def soak_main(argv: list[str]) -> int:
         if args.profile:
             node_command = [sys.executable, "-m", "cProfile", "-o", str(args.profile.resolve()), str(script),
                             "__name:=calculation_node"]
+        elif args.node_timing:
+            node_command = [sys.executable, "-c", TIMING_WRAPPER, str(script), str(scratch / "node_timing.json"),
+                            "__name:=calculation_node"]
+        elif args.tracemalloc:
+            (scratch / "tracemalloc").mkdir()
+            node_command = [sys.executable, "-c", TRACEMALLOC_WRAPPER, str(script), str(scratch / "tracemalloc"),
+                            str(args.tracemalloc), "__name:=calculation_node"]
+            args.keep = True
+        node_env = dict(node_env, **dict(item.split("=", 1) for item in args.node_env))
+        if args.node_nice:
+            node_command = ["nice", "-n", str(args.node_nice)] + node_command     # nice execs: same pid
         result["node_source"] = node_source(args.node_commit)
+        result.update({"node_nice": args.node_nice, "node_env": args.node_env, "params": args.param,
+                       "confirm_period_s": args.confirm_period})
         node = processes.start("calculation_node", node_command, scratch / "calculation_node.log", node_env)
         result.update(_soak(args, seconds, warmup, loop, frames, setup, node, scratch))
     finally:
         processes.stop_all()
+        if args.tracemalloc:
+            result["tracemalloc"] = tracemalloc_growth(scratch / "tracemalloc", warmup)
+        if args.node_timing and (scratch / "node_timing.json").exists():
+            result["node_timing"] = json.loads((scratch / "node_timing.json").read_text())
         node_log = scratch / "calculation_node.log"
         if node_log.exists() and result.get("node_alive") is False:
             print(node_log.read_text(errors="replace")[-4000:], file=sys.stderr)
@@ -514,7 +641,8 @@ def _soak(args, seconds: float, warmup: float, loop: Loop, frames: list[np.ndarr
     drops = dict(zip(last.drop_reasons, last.drop_counts))
     rss, anon = rss_summary(rss_samples, warmup), rss_summary(anon_samples, warmup)
     if not rss:
-        rss = anon = {"start": math.nan, "end": math.nan, "growth": math.nan, "max": math.nan, "slope_per_h": None}
+        rss = anon = {"start": math.nan, "end": math.nan, "growth": math.nan, "max": math.nan, "slope_per_h": None,
+                      "median_growth": math.nan}
     session_bytes = sum(f.stat().st_size for f in (scratch / "session").rglob("*") if f.is_file()) \
         if (scratch / "session").exists() else 0
     return {
@@ -529,6 +657,7 @@ def _soak(args, seconds: float, warmup: float, loop: Loop, frames: list[np.ndarr
         "soak_rss_start_mb": round(rss["start"], 1), "soak_rss_end_mb": round(rss["end"], 1),
         "soak_rss_growth_mb": round(rss["growth"], 1), "soak_rss_max_mb": round(rss["max"], 1),
         "soak_rss_slope_mb_per_h": None if rss["slope_per_h"] is None else round(rss["slope_per_h"], 1),
+        "soak_rss_growth_median_mb": round(rss["median_growth"], 1),
         "soak_rss_anon_growth_mb": round(anon["growth"], 1), "soak_rss_hwm_mb": None if hwm is None else round(hwm, 1),
         "rss_samples_mb": [round(mb, 1) for _, mb in rss_samples[:: max(1, len(rss_samples) // 20)]],
         "node_threads": [min(threads), max(threads)] if threads else None,

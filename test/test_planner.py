@@ -72,18 +72,60 @@ def test_continuity_prefers_the_nearer_of_two_equal_regions():
     assert planner.best_candidate(voxel_map, previous=np.array([-0.04, 0.0])).x < 0
 
 
-def test_fan_beats_linear_where_only_tilted_beams_reach():
+def slab_map():
+    """Known tissue; a plate 32 mm wide (y) 19 mm deep across the map, unknown voxels right under it."""
     voxel_map = known_map()
-    # Unknown voxels under a wide obstacle plate: straight beams stop at the plate, tilted ones pass beside it.
     voxel_map.state[:, 22:38, 20] = voxel_state.OBSTACLE
     voxel_map.state[:, 26:34, 5:20] = voxel_state.UNKNOWN
-    planner = Planner(GEOMETRY)
+    under = np.zeros(voxel_map.shape, dtype=bool)
+    under[:, 26:34, 5:20] = True
+    return voxel_map, under
+
+
+def test_fan_beats_linear_where_only_tilted_beams_reach():
+    # Upright candidates only: straight beams stop at the plate, a fan grown beside it passes.
+    voxel_map, _ = slab_map()
+    planner = Planner(GEOMETRY, PlannerConfig(tilted=False))
     path = planner.next_path(voxel_map, path_id=1)
     assert path is not None and path.kind == PathKind.FAN
     tilts = [abs(tilt_angle(p)) for p in path.poses]
     assert max(tilts) > math.radians(20)
     linear_poses, linear_gain = planner.sweep(voxel_map, planner.best_candidate(voxel_map), PathKind.LINEAR)
     assert path.expected_gain > linear_gain
+
+
+def test_a_tilted_candidate_looks_under_the_plate_that_upright_beams_cannot_pass():
+    voxel_map, under = slab_map()
+    upright = Planner(GEOMETRY, PlannerConfig(tilted=False)).best_candidate(voxel_map)
+    planner = Planner(GEOMETRY)
+    best = planner.best_candidate(voxel_map)
+    assert upright.score == 0.0                                   # nothing an upright image can reach
+    assert abs(math.degrees(best.tilt)) >= 20.0 and best.score > 400.0
+    seen = [under.reshape(-1)[planner.visible_voxels(voxel_map, planner.surface_pose(
+        c.x, c.y, c.yaw, voxel_map, c.tilt))].sum() for c in (upright, best)]
+    assert seen[0] == 0 and seen[1] > 400                         # of the 7 200 under the plate
+    # beside the plate (|y| > 16 mm), leaning towards it
+    assert abs(best.y) > 0.016 and np.sign(best.y) == np.sign(best.tilt) * -np.sign(math.cos(best.yaw))
+    path = planner.next_path(voxel_map, path_id=1)
+    assert path.expected_gain > 1000.0 and abs(tilt_angle(path.anchor) - best.tilt) < 1e-9
+
+
+def test_tilted_linear_sweep_keeps_the_tilt_and_a_fan_tilts_on_from_it():
+    from freehand_us_guide.planner import Candidate
+    voxel_map, _ = slab_map()
+    planner = Planner(GEOMETRY)
+    anchor = Candidate(0.0, 0.03, math.radians(24.0), 0.0, math.radians(-40.0))
+    poses, gain = planner.sweep(voxel_map, anchor, PathKind.LINEAR)
+    np.testing.assert_allclose([tilt_angle(p) for p in poses], math.radians(-40.0), atol=1e-9)
+    np.testing.assert_allclose(poses[:, :3, :3], np.broadcast_to(poses[0, :3, :3], (len(poses), 3, 3)))  # one orientation
+    steps = np.diff(poses[:, :2, 3], axis=0)
+    np.testing.assert_allclose(np.hypot(*steps.T), voxel_map.voxel_size)     # a voxel per step, along the elevation
+    assert abs(steps @ poses[0, :2, 0]).max() < 1e-12 and gain > 0.0
+    fan, _ = planner.sweep(voxel_map, anchor, PathKind.FAN)
+    tilts = np.degrees([tilt_angle(p) for p in fan])
+    np.testing.assert_allclose(np.diff(tilts), 5.0, atol=1e-9)
+    assert -60.0 - 1e-9 <= tilts.min() and tilts.max() <= 60.0 + 1e-9
+    np.testing.assert_allclose((tilts + 40.0) % 5.0, 0.0, atol=1e-9)
 
 
 def test_sweep_counts_each_voxel_once_and_trims_empty_ends():
@@ -135,12 +177,24 @@ def random_map(seed, voxel_size=0.004):
 @pytest.mark.parametrize("seed", range(6))
 def test_multi_resolution_search_is_as_good_as_the_exhaustive_one(seed):
     voxel_map = random_map(seed)
-    planner = Planner(GEOMETRY)
+    planner = Planner(GEOMETRY, PlannerConfig(tilted=False))
     previous = np.random.default_rng(seed).uniform(-0.05, 0.05, 2)
     best = planner.best_candidate(voxel_map, previous)
     exhaustive = planner.best_candidate(voxel_map, previous, multi_resolution=False)
     assert best.score >= 0.95 * exhaustive.score
     assert best.score == pytest.approx(exhaustive.score)      # the bounds make it exact here
+
+
+@pytest.mark.parametrize("seed,voxel_size", [(s, 0.004) for s in range(8)] + [(s, 0.002) for s in range(2)])
+def test_tilted_coarse_to_fine_search_matches_the_exhaustive_one(seed, voxel_size):
+    voxel_map = random_map(seed, voxel_size)
+    planner = Planner(GEOMETRY)
+    previous = np.random.default_rng(seed).uniform(-0.05, 0.05, 2)
+    best = planner.best_candidate(voxel_map, previous)
+    exhaustive = planner.best_candidate(voxel_map, previous, multi_resolution=False)
+    upright = Planner(GEOMETRY, PlannerConfig(tilted=False)).best_candidate(voxel_map, previous)
+    assert exhaustive.tilt != 0.0 and exhaustive.score > upright.score     # tilting pays on these maps
+    assert exhaustive.score >= best.score >= 0.99 * exhaustive.score
 
 
 def test_a_coarse_score_bounds_every_candidate_of_its_cell():

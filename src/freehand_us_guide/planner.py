@@ -2,13 +2,16 @@
 image columns through the voxel map, searched coarse to fine, then grown into the better of a
 linear and a fan sweep.
 
-Candidates are upright (thesis §4.3.1: θ = φ = 0), so every image column is a vertical voxel
-column. One pass over the map gives each column's eq. 3.1 gain; a candidate's score is then
-the sum of the column gains under its image line. The coarse layers of Algorithm 3 see that
-gain map at 2× and 4× the voxel length, each coarse entry holding the best of the fine columns
-it covers, so a coarse score bounds the fine scores of the candidates it stands for. A linear
-sweep is a row of upright poses, so its new voxels also follow from the column pass; only the
-tilted poses of a fan sweep are marched through the 3D map. See docs/planner.md.
+Upright candidates (thesis §4.3.1: θ = φ = 0) see vertical voxel columns: one pass over the map
+gives each column's eq. 3.1 gain, a candidate's score is the sum of the column gains under its
+image line, and the coarse layers of Algorithm 3 hold the best of the fine columns they cover,
+so a coarse score bounds the fine scores it stands for and that search is exact.
+
+Tilted candidates (issue 18: the fan's tilts about the contact line) see parallel beams, every
+beam of a direction the same voxel template shifted to its start column. They are searched on
+the map pooled to 2×, 4×, 8× the voxel length (Algorithm 3 as the thesis has it: the best n_i
+kept per layer), the survivors marched through the full-resolution map. Sweeps grow from the
+chosen pose, tilted or not. See docs/planner.md.
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ import numpy as np
 from . import voxel_state
 from .geometry import ImageGeometry
 from .scan_path import PathKind, ScanPath
-from .scoring import STATE_COUNT, cell_weights, column_gains, weight_table
+from .scoring import STATE_COUNT, beam_gain, beam_template, cell_weights, column_gains, weight_table
 from .validation import check_range
 from .voxel_map import VoxelMap
 
@@ -45,6 +48,10 @@ class PlannerConfig:
     max_tilt: float = math.radians(60.0)   # beams stay within 30°..150° of the skin (thesis §3.2)
     min_gain: float = 10.0                 # voxels; below this the search ends (thesis §3.3)
     initial_overlap: float = 0.1           # fraction of image width shared by initial sweeps
+    tilted: bool = True                    # candidates tilted by fan steps up to max_tilt too
+    tilt_coarsest: float = 0.01            # m, longest voxel of the tilted search's pooled maps
+    tilt_keep: tuple[int, ...] = (512, 256, 128)   # tilted candidates kept per pooled layer, at most
+    priority_margin: float = 0.003         # m: unknown voxels this near a found inclusion are priority
 
     def validate(self) -> None:
         check_range("planner/workspace_size", self.workspace_size, 1e-3, 1.0)
@@ -55,6 +62,8 @@ class PlannerConfig:
                              "multiple of the next, and end with 1")
         if len(self.keep) != len(self.layers) - 1 or min(self.keep, default=1) < 1:
             raise ValueError(f"parameter 'planner/keep' = {self.keep} needs {len(self.layers) - 1} values >= 1")
+        check_range("planner/unknown_score", self.unknown_score, 0.0, 1e6)
+        check_range("planner/priority_score", self.priority_score, 0.0, 1e6)
         check_range("planner/obstacle_score", self.obstacle_score, -1e6, 0.0)
         check_range("planner/continuity_weight", self.continuity_weight, 0.0, 1e6)
         check_range("planner/sweep_steps", self.sweep_steps, 1, 100)
@@ -62,6 +71,10 @@ class PlannerConfig:
         check_range("planner/max_tilt", self.max_tilt, 0.0, math.radians(80.0))
         check_range("planner/min_gain", self.min_gain, 0.0, 1e9)
         check_range("planner/initial_overlap", self.initial_overlap, 0.0, 0.9)
+        check_range("planner/tilt_coarsest", self.tilt_coarsest, 0.0, 0.1)
+        if not self.tilt_keep or min(self.tilt_keep) < 1:
+            raise ValueError(f"parameter 'planner/tilt_keep' = {self.tilt_keep} needs values >= 1")
+        check_range("planner/priority_margin", self.priority_margin, 0.0, 0.05)
 
 
 class Surface:
@@ -119,6 +132,7 @@ class Candidate:
     y: float
     yaw: float
     score: float
+    tilt: float = 0.0           # about the contact line, a fan step (0: upright)
 
 
 class _Layer:
@@ -153,9 +167,63 @@ class _Layer:
         return out
 
 
+class _Grid:
+    """The map as tilted beams are marched through it at ``factor`` times the voxel length: a
+    uint8 code per voxel whose weight is ``table[code]`` (eq. 3.1, air 0, negative: an obstacle),
+    each column's top tissue layer, and the penalty of a beam that meets an obstacle (a pooled
+    beam stands for ``factor`` fine ones).
+
+    At factor 1 the code is state + STATE_COUNT · priority, so the grid costs one add. A pooled
+    voxel weighs (sum of its fine weights) / factor, what one fine beam collects crossing it if
+    the weight is spread evenly, so pooled scores estimate fine ones; it is an obstacle when it
+    holds at least factor² fine obstacle voxels (a fine layer's worth). Pooled weights are kept
+    in 254 steps. Layers are pooled from the top of the map down, so the skin layer stays whole.
+    """
+
+    def __init__(self, codes: np.ndarray, table: np.ndarray, top: np.ndarray, factor: int,
+                 obstacle_score: float):
+        self.codes, self.table, self.top = codes, table, top
+        self.factor = factor
+        self.obstacle_score = obstacle_score * factor
+
+    @classmethod
+    def pooled(cls, sums: np.ndarray, obstacles: np.ndarray, top: np.ndarray, factor: int, largest: float,
+               obstacle_score: float) -> "_Grid":
+        """From block sums of fine weights and obstacle counts; ``largest`` is the most a fine voxel weighs."""
+        step = max(largest, 1e-9) * factor * factor / 254.0
+        codes = np.minimum(np.rint(sums / (factor * step)), 254).astype(np.uint8)
+        codes[obstacles >= factor * factor] = 255
+        table = np.arange(256, dtype=float) * step
+        table[255] = -1.0
+        return cls(codes, table, top, factor, obstacle_score)
+
+
+def _halve(values: np.ndarray, axis: int) -> np.ndarray:
+    """Sums of neighbouring pairs along ``axis``; x and y pair from their start, z (axis 2) from
+    the top, an odd leftover pairing with zero."""
+    if values.shape[axis] % 2:
+        pad = [(0, 0)] * values.ndim
+        pad[axis] = (1, 0) if axis == 2 else (0, 1)
+        values = np.pad(values, pad)
+    index = [slice(None)] * values.ndim
+    index[axis] = slice(0, None, 2)
+    even = values[tuple(index)]
+    index[axis] = slice(1, None, 2)
+    return even + values[tuple(index)]
+
+
+def _pooled_top(top: np.ndarray, layers: int, factor: int) -> np.ndarray:
+    """The top tissue layer of each block of factor × factor columns in pooled layers (the map's
+    ``layers`` pooled from the top), −1 where all of them are air."""
+    pooled = np.where(top >= 0, (top + (-layers % factor)) // factor, -1)
+    pooled = np.pad(pooled, [(0, -n % factor) for n in top.shape], constant_values=-1)
+    return pooled.reshape(pooled.shape[0] // factor, factor, -1, factor).max(axis=(1, 3))
+
+
 class _MapView:
     """What one decision needs from the map, each part computed once: the column pass (for
-    candidates and linear sweeps) and the skin and weights for 3D marching (fan sweeps)."""
+    upright candidates and linear sweeps), the skin and weights for 3D marching (fan sweeps) and
+    the grids of the tilted search."""
 
     def __init__(self, planner: "Planner", voxel_map: VoxelMap):
         cfg = planner.config
@@ -167,6 +235,7 @@ class _MapView:
         self._depth_layers = int(planner.geometry.depth // voxel_map.voxel_size) + 1
         self._obstacle_score = float(cfg.obstacle_score)
         self._layers: dict[int, _Layer] = {}
+        self._grids: dict[int, _Grid] = {}
 
     @functools.cached_property
     def columns(self) -> tuple[np.ndarray, np.ndarray]:
@@ -178,6 +247,36 @@ class _MapView:
         if factor not in self._layers:
             self._layers[factor] = _Layer(self.columns[0], factor, pad)
         return self._layers[factor]
+
+    def grid(self, factor: int) -> _Grid:
+        """The map for tilted beams at ``factor`` × the voxel length (1: the map itself); all
+        factors of the tilted search are built in one pass over the map the first time."""
+        if not self._grids:
+            self._build_grids(self._planner.tilt_factors(self.map.voxel_size))
+        return self._grids[factor]
+
+    def _build_grids(self, factors: tuple[int, ...]) -> None:
+        state, table = self.map.state, self.table
+        codes = state + np.uint8(STATE_COUNT) * self.priority
+        air = np.arange(state.shape[2])[None, None, :] > self.top[:, :, None]
+        if air.any():
+            codes[air] = 2 * STATE_COUNT
+        fine_table = np.append(table, 0.0)                    # the air code weighs nothing
+        fine_table[int(voxel_state.OBSTACLE) + STATE_COUNT * np.arange(2)] = -1.0
+        self._grids[1] = _Grid(codes, fine_table, self.top, 1, self._obstacle_score)
+        if len(factors) == 1:
+            return
+        pad_z = -state.shape[2] % 2
+        sums = np.zeros((-(-state.shape[0] // 2), -(-state.shape[1] // 2), (state.shape[2] + pad_z) // 2), np.float32)
+        obstacles = np.zeros_like(sums)
+        _pool_pairs(codes, fine_table, pad_z, sums, obstacles)
+        largest = float(fine_table.max())
+        for factor in (2 ** n for n in range(1, len(factors))):
+            if factor > 2:
+                for axis in range(3):
+                    sums, obstacles = _halve(sums, axis), _halve(obstacles, axis)
+            top = _pooled_top(self.top, state.shape[2], factor)
+            self._grids[factor] = _Grid.pooled(sums, obstacles, top, factor, largest, self._obstacle_score)
 
     def march(self, poses: np.ndarray, order: np.ndarray, offsets: np.ndarray, depths: np.ndarray,
               found: np.ndarray) -> tuple[np.ndarray, int]:
@@ -199,6 +298,10 @@ class Planner:
         self.skin_height = skin_height
         self.surface = surface
         self.yaws = np.arange(0.0, math.pi - 1e-9, config.yaw_step)
+        steps = np.arange(1, int(config.max_tilt / config.fan_step + 1e-9) + 1) * config.fan_step
+        # Tilted candidates' tilts: the fan's steps either way, upright apart (yaws cover [0, π)).
+        self.tilts = np.concatenate([-steps[::-1], steps]) if config.tilted else np.zeros(0)
+        self._templates: dict[tuple[float, bool], tuple[np.ndarray, np.ndarray]] = {}
         self._seen = np.zeros(0, dtype=np.bool_)
 
     def _scratch(self, size: int) -> np.ndarray:
@@ -234,11 +337,13 @@ class Planner:
         count = int(half // length)
         return np.arange(-count, count + 1) * length
 
-    def image_lines(self, voxel_size: float) -> np.ndarray:
-        """(yaws, samples, 2) column offsets of an upright image's line from its centre column:
-        one sample per voxel length of image width, rounded to the nearest column."""
+    def image_lines(self, voxel_size: float, yaws: np.ndarray | None = None) -> np.ndarray:
+        """(yaws, samples, 2) column offsets of an image's line from its centre column (of the
+        planner's yaws unless given): one sample per voxel length of image width, rounded to the
+        nearest column."""
+        yaws = self.yaws if yaws is None else yaws
         steps = self._offsets(voxel_size) / voxel_size
-        direction = np.stack([np.cos(self.yaws), np.sin(self.yaws)], axis=-1)
+        direction = np.stack([np.cos(yaws), np.sin(yaws)], axis=-1)
         return np.floor(0.5 + steps[None, :, None] * direction[:, None, :] + 1e-9).astype(np.int64)
 
     def _pad(self, voxel_size: float) -> int:
@@ -267,17 +372,39 @@ class Planner:
     # --- search --------------------------------------------------------------------------------
     def best_candidate(self, voxel_map: VoxelMap, previous: np.ndarray | None = None,
                        multi_resolution: bool = True, view: _MapView | None = None) -> Candidate:
-        """Algorithm 3: score candidates on the coarsest layer, keep the top n_i, refine.
+        """The best upright or tilted candidate (Algorithm 3, see the two searches below).
+
+        ``previous`` is the (x, y) of the last anchor for the continuity term; with
+        ``multi_resolution`` False every candidate is scored at full resolution (the exhaustive
+        reference of both searches).
+        """
+        return max(self.candidates(voxel_map, previous, multi_resolution, view), key=lambda c: c.score)
+
+    def candidates(self, voxel_map: VoxelMap, previous: np.ndarray | None = None, multi_resolution: bool = True,
+                   view: _MapView | None = None) -> list[Candidate]:
+        """The best upright candidate, and the best tilted one when the planner tilts."""
+        view = view or _MapView(self, voxel_map)
+        centres = voxel_map.axis_centers()
+        score, i, j, k = self._best_upright(view, previous, multi_resolution)
+        best = [Candidate(float(centres[0][i]), float(centres[1][j]), float(self.yaws[k]), score)]
+        if self.tilts.size:
+            score, i, j, direction = self._best_tilted(view, previous, multi_resolution)
+            k, m = divmod(direction, self.tilts.size)
+            best.append(Candidate(float(centres[0][i]), float(centres[1][j]), float(self.yaws[k]), score,
+                                  float(self.tilts[m])))
+        return best
+
+    def _best_upright(self, view: _MapView, previous: np.ndarray | None,
+                      multi_resolution: bool) -> tuple[float, int, int, int]:
+        """Upright candidates, searched exactly: (score, column i, column j, yaw index).
 
         The candidates are the map columns in the workspace × all yaws. A coarse candidate is a
         cell of factor×factor columns with one yaw, scored on its layer: an upper bound of every
         candidate in the cell. The exact score of the centre of each kept cell is a lower bound of
         the best; cells whose bound is not above it cannot win and are dropped too, so the search
-        is exact unless more than n_i cells stay in play. ``previous`` is the (x, y) of the last
-        anchor for the continuity term; with ``multi_resolution`` False every candidate is scored
-        at full resolution (the exhaustive reference).
+        is exact unless more than n_i cells stay in play.
         """
-        view = view or _MapView(self, voxel_map)
+        voxel_map = view.map
         cfg = self.config
         pad = self._pad(voxel_map.voxel_size)
         lines = self.image_lines(voxel_map.voxel_size)
@@ -323,9 +450,121 @@ class Planner:
             index = int(np.argmax(score))
             if score[index] > best_score:
                 best_score, best = float(score[index]), (i[index], j[index], k[index])
-        centres = voxel_map.axis_centers()
-        return Candidate(float(centres[0][best[0]]), float(centres[1][best[1]]), float(self.yaws[best[2]]),
-                         best_score)
+        return best_score, int(best[0]), int(best[1]), int(best[2])
+
+    def tilt_factors(self, voxel_size: float) -> tuple[int, ...]:
+        """Voxel length factors of the tilted search, coarsest first: powers of two whose voxel is
+        at most ``tilt_coarsest`` (8, 4, 2, 1 at 1 mm; 4, 2, 1 at 2 mm; 2, 1 at 5 mm)."""
+        factors = [1]
+        while 2 * factors[-1] * voxel_size <= self.config.tilt_coarsest + 1e-12:
+            factors.append(2 * factors[-1])
+        return tuple(reversed(factors))
+
+    def _angles(self, paired: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The yaws and tilts of the tilted directions, or the means of neighbouring pairs of each
+        (the coarse directions of the first layer of the tilted search)."""
+        if not paired:
+            return self.yaws, self.tilts
+        return tuple(np.add.reduceat(a, np.arange(0, a.size, 2)) / np.diff(np.append(np.arange(0, a.size, 2), a.size))
+                     for a in (self.yaws, self.tilts))
+
+    def beam_templates(self, voxel_size: float, paired: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Beam templates of every tilted direction (yaw index · tilts + tilt index; ``paired``:
+        of the pair means) at this voxel length, concatenated: (offsets (n, 3), start of each
+        direction's run (directions + 1))."""
+        key = (round(voxel_size, 12), paired)
+        if key not in self._templates:
+            yaw, tilt = (a.ravel() for a in np.meshgrid(*self._angles(paired), indexing="ij"))
+            # the beam is −z of rot_z(yaw) @ rot_x(tilt), as in surface_poses
+            beams = np.stack([-np.sin(yaw) * np.sin(tilt), np.cos(yaw) * np.sin(tilt), -np.cos(tilt)], axis=-1)
+            runs = [beam_template(beam, voxel_size, self.geometry.depth) for beam in beams]
+            starts = np.concatenate([[0], np.cumsum([len(r) for r in runs])]).astype(np.int64)
+            self._templates[key] = (np.ascontiguousarray(np.concatenate(runs)), starts)
+        return self._templates[key]
+
+    def _best_tilted(self, view: _MapView, previous: np.ndarray | None,
+                     multi_resolution: bool) -> tuple[float, int, int, int]:
+        """Tilted candidates: (score, column i, column j, direction index).
+
+        A candidate is a workspace column, a yaw and a tilt; its score is eq. 3.1 summed over the
+        beams of its image (one per voxel of width, from the columns under its image line, as
+        upright) marched through the map, plus the continuity term. On the coarsest grid every
+        cell × coarse direction (a pair of yaws × a pair of tilts, at their means) is scored, a
+        direction's beams shared by all cells; the best tilt_keep[i] are split into the cells
+        (and at first the directions) of the next grid and scored there; the survivors at full
+        resolution are scored exactly. Pooling keeps the coarse scores close, not bounding, so
+        this search is checked against the exhaustive one (``multi_resolution`` False).
+        """
+        voxel_map = view.map
+        columns_x, columns_y = self._candidate_columns(voxel_map)
+        lo, hi = np.array([columns_x[0], columns_y[0]]), np.array([columns_x[-1], columns_y[-1]])
+        factors = self.tilt_factors(voxel_map.voxel_size) if multi_resolution else (1,)
+        tilt_count = self.tilts.size
+        coarsest = factors[0]
+        cells = np.stack([a.ravel() for a in np.meshgrid(
+            *(np.arange(lo[a] // coarsest, hi[a] // coarsest + 1) for a in range(2)), indexing="ij")], axis=1)
+        paired = len(factors) > 1
+        yaws, tilts = self._angles(paired)
+        grid = view.grid(coarsest)
+        templates, starts = self.beam_templates(voxel_map.voxel_size * coarsest, paired)
+        lines = self.image_lines(voxel_map.voxel_size * coarsest, yaws)
+        scores = np.empty((len(cells), len(starts) - 1), np.float32)
+        _direction_scores(grid.codes, grid.table, grid.top, templates, starts, tilts.size, lines,
+                          int(np.abs(lines).max()) + 1, cells[:, 0], cells[:, 1], grid.obstacle_score, scores)
+        first, last = np.maximum(cells * coarsest, lo), np.minimum(cells * coarsest + coarsest - 1, hi)
+        scores += self._continuity(voxel_map, previous, first[:, 0], last[:, 0],
+                                   first[:, 1], last[:, 1]).astype(np.float32)[:, None]
+        scores = scores.ravel()
+        if len(factors) == 1:                 # the winner rescored in float64
+            cell, direction = np.divmod(np.argmax(scores, keepdims=True), len(starts) - 1)
+            i, j = cells[cell, 0], cells[cell, 1]
+            return float(self._tilted_scores(view, 1, i, j, direction, previous)[0]), int(i[0]), int(j[0]), \
+                int(direction[0])
+        keep = min(self.config.tilt_keep[0], scores.size)
+        top = np.argpartition(-scores, keep - 1)[:keep]
+        cell, pair = np.divmod(top, len(starts) - 1)
+        i, j = cells[cell, 0] * coarsest, cells[cell, 1] * coarsest
+        # each coarse direction stands for its (up to) 2 × 2 member directions
+        yaw, tilt = (2 * a[:, None] + np.array([0, 0, 1, 1, 0, 1, 0, 1]).reshape(2, 4)[n]
+                     for n, a in enumerate(np.divmod(pair, tilts.size)))
+        real = (yaw < self.yaws.size) & (tilt < tilt_count)
+        direction = yaw * tilt_count + tilt
+        i, j, direction = np.broadcast_to(i[:, None], real.shape)[real], np.broadcast_to(j[:, None], real.shape)[real], \
+            direction[real]
+        for depth, factor in enumerate(factors[1:]):
+            if depth:
+                keep = min(self.config.tilt_keep[min(depth, len(self.config.tilt_keep) - 1)], scores.size)
+                top = np.argpartition(-scores, keep - 1)[:keep]
+                i, j, direction = i[top], j[top], direction[top]
+            sub = np.arange(0, factors[depth], factor)
+            di, dj = (a.ravel() for a in np.meshgrid(sub, sub, indexing="ij"))
+            i = (i[:, None] + di[None, :]).ravel()
+            j = (j[:, None] + dj[None, :]).ravel()
+            direction = np.repeat(direction, di.size)
+            inside = (i + factor > lo[0]) & (i <= hi[0]) & (j + factor > lo[1]) & (j <= hi[1])
+            i, j, direction = i[inside], j[inside], direction[inside]
+            order = np.argsort(direction, kind="stable")
+            i, j, direction = i[order], j[order], direction[order]
+            scores = self._tilted_scores(view, factor, i, j, direction, previous)
+        best = int(np.argmax(scores))
+        return float(scores[best]), int(i[best]), int(j[best]), int(direction[best])
+
+    def _tilted_scores(self, view: _MapView, factor: int, i: np.ndarray, j: np.ndarray, direction: np.ndarray,
+                       previous: np.ndarray | None) -> np.ndarray:
+        """Scores on grid ``factor`` of the cells of candidate columns [i, i + factor) × [j, j + factor)
+        in the workspace, with tilted directions (sorted by direction, so shared beams are marched once)."""
+        voxel_map = view.map
+        columns_x, columns_y = self._candidate_columns(voxel_map)
+        grid = view.grid(factor)
+        templates, starts = self.beam_templates(voxel_map.voxel_size * factor)
+        lines = self.image_lines(voxel_map.voxel_size * factor)
+        scores = np.empty(len(i))
+        _candidate_scores(grid.codes, grid.table, grid.top, templates, starts, self.tilts.size, lines,
+                          int(np.abs(lines).max()) + 1, i // factor, j // factor, direction, grid.obstacle_score,
+                          scores)
+        return scores + self._continuity(voxel_map, previous, np.maximum(i, columns_x[0]),
+                                         np.minimum(i + factor - 1, columns_x[-1]), np.maximum(j, columns_y[0]),
+                                         np.minimum(j + factor - 1, columns_y[-1]))
 
     # --- sweeps --------------------------------------------------------------------------------
     def surface_pose(self, x: float, y: float, yaw: float, voxel_map: VoxelMap, tilt: float = 0.0) -> np.ndarray:
@@ -386,7 +625,10 @@ class Planner:
 
     def sweep(self, voxel_map: VoxelMap, anchor: Candidate, kind: PathKind,
               view: _MapView | None = None) -> tuple[np.ndarray, float]:
-        """Poses of a trimmed linear or fan sweep around the anchor, and their total gain."""
+        """Poses of a trimmed linear or fan sweep around the anchor pose, and their total gain.
+
+        A linear sweep keeps the anchor's tilt (upright: gains from the column pass; tilted: the
+        poses marched); a fan tilts on from the anchor's tilt, both ways up to max_tilt."""
         cfg = self.config
         view = view or _MapView(self, voxel_map)
         steps = np.arange(-cfg.sweep_steps, cfg.sweep_steps + 1)
@@ -395,10 +637,13 @@ class Planner:
             xy = np.array([anchor.x, anchor.y]) + steps[:, None] * voxel_map.voxel_size * elevation
             keep = self._in_workspace(xy[:, 0], xy[:, 1])
             anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
-            gains = self._linear_step_gains(view, xy[keep], anchor.yaw, anchor_index)
-            poses = self.surface_poses(xy[keep, 0], xy[keep, 1], anchor.yaw, voxel_map)
+            poses = self.surface_poses(xy[keep, 0], xy[keep, 1], anchor.yaw, voxel_map, anchor.tilt)
+            if anchor.tilt == 0.0:
+                gains = self._linear_step_gains(view, xy[keep], anchor.yaw, anchor_index)
+            else:
+                gains = self.step_gains(voxel_map, poses, anchor_index, view)
         else:
-            tilts = steps * cfg.fan_step
+            tilts = anchor.tilt + steps * cfg.fan_step
             keep = np.abs(tilts) <= cfg.max_tilt + 1e-9
             anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
             poses = self.surface_poses(anchor.x, anchor.y, anchor.yaw, voxel_map, tilts[keep])
@@ -418,14 +663,15 @@ class Planner:
                   multi_resolution: bool = True) -> ScanPath | None:
         """The next sweep to suggest, or None when no sweep gains at least min_gain voxels."""
         view = _MapView(self, voxel_map)
-        best = self.best_candidate(voxel_map, previous, multi_resolution, view)
-        options = {kind: self.sweep(voxel_map, best, kind, view) for kind in (PathKind.LINEAR, PathKind.FAN)}
-        kind = max(options, key=lambda k: options[k][1])
-        poses, gain = options[kind]
+        # The best image need not anchor the best sweep: both anchors grow both sweeps.
+        options = [(anchor, kind, *self.sweep(voxel_map, anchor, kind, view))
+                   for anchor in self.candidates(voxel_map, previous, multi_resolution, view)
+                   for kind in (PathKind.LINEAR, PathKind.FAN)]
+        best, kind, poses, gain = max(options, key=lambda option: option[3])
         if gain < self.config.min_gain:
             return None
         return ScanPath(id=path_id, kind=kind, poses=poses,
-                        anchor=self.surface_pose(best.x, best.y, best.yaw, voxel_map),
+                        anchor=self.surface_pose(best.x, best.y, best.yaw, voxel_map, best.tilt),
                         expected_gain=gain, description=describe(kind, poses))
 
     def initial_scan(self, voxel_map: VoxelMap, path_id: int = 0) -> ScanPath:
@@ -458,6 +704,96 @@ def _line_sums(padded, pad, i, j, yaw_index, lines, out):
         line = lines[yaw_index[c]]
         for s in range(line.shape[0]):
             total += padded[pad + i[c] + line[s, 0], pad + j[c] + line[s, 1]]
+        out[c] = total
+
+
+@numba.njit(cache=True, nogil=True)
+def _pool_pairs(codes, table, pad_z, sums, obstacles):
+    """Sums over blocks of 2³ voxels of the positive weights ``table[codes]`` and the count of
+    obstacles (negative weights), layers paired from the top (the map lowered by pad_z)."""
+    nx, ny, nz = codes.shape
+    for ix in range(nx):
+        for iy in range(ny):
+            for iz in range(nz):
+                weight = table[codes[ix, iy, iz]]
+                cell = (ix >> 1, iy >> 1, (iz + pad_z) >> 1)
+                if weight > 0.0:
+                    sums[cell] += weight
+                elif weight < 0.0:
+                    obstacles[cell] += 1.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _direction_scores(codes, table, top, templates, starts, tilt_count, lines, pad, ci, cj, obstacle_score, out):
+    """out[c, d]: sum of the beam gains (``scoring.beam_gain``) of direction d from the columns
+    under cell c's image line (the line of d's yaw). Each direction's beams are marched once from
+    every column some line reaches (``pad`` > the longest line offset), all beams a step at a
+    time, and shared by all cells."""
+    nx, ny, _ = codes.shape
+    lo_i, lo_j = ci.min() - pad, cj.min() - pad
+    na, nb = ci.max() + pad + 1 - lo_i, cj.max() + pad + 1 - lo_j
+    first = np.empty((na, nb), np.int64)               # each beam's top tissue layer
+    for a in range(na):
+        for b in range(nb):
+            first[a, b] = top[min(max(a + lo_i, 0), nx - 1), min(max(b + lo_j, 0), ny - 1)]
+    beams = np.empty((na, nb))
+    alive = np.empty((na, nb), np.bool_)
+    for d in range(starts.size - 1):
+        beams[:] = 0.0
+        alive[:] = True
+        for k in range(starts[d], starts[d + 1]):
+            dx, dy, dz = templates[k, 0], templates[k, 1], templates[k, 2]
+            for a in range(max(0, -lo_i - dx), min(na, nx - lo_i - dx)):
+                ix = a + lo_i + dx
+                for b in range(max(0, -lo_j - dy), min(nb, ny - lo_j - dy)):
+                    if alive[a, b]:
+                        iz = first[a, b] + dz
+                        if iz < 0:
+                            alive[a, b] = False
+                            continue
+                        weight = table[codes[ix, b + lo_j + dy, iz]]
+                        if weight < 0.0:
+                            beams[a, b] += obstacle_score
+                            alive[a, b] = False
+                        else:
+                            beams[a, b] += weight
+        line = lines[d // tilt_count]
+        for c in range(ci.size):
+            total = 0.0
+            for s in range(line.shape[0]):
+                total += beams[ci[c] - lo_i + line[s, 0], cj[c] - lo_j + line[s, 1]]
+            out[c, d] = total
+
+
+@numba.njit(cache=True, nogil=True)
+def _candidate_scores(codes, table, top, templates, starts, tilt_count, lines, pad, ci, cj, directions,
+                      obstacle_score, out):
+    """out[c]: sum of the beam gains of direction directions[c] from the columns under the image
+    line of candidate c at column (ci[c], cj[c]). Candidates come sorted by direction; a beam
+    shared by candidates of one direction (neighbouring lines overlap) is marched once."""
+    nx, ny, _ = codes.shape
+    memo = np.full((nx + 2 * pad, ny + 2 * pad), np.nan)
+    touched = np.empty(memo.size, np.int64)
+    count = 0
+    current = -1
+    for c in range(ci.size):
+        d = directions[c]
+        if d != current:
+            for t in range(count):
+                memo.flat[touched[t]] = np.nan
+            count = 0
+            current = d
+        line = lines[d // tilt_count]
+        total = 0.0
+        for s in range(line.shape[0]):
+            a, b = ci[c] + line[s, 0], cj[c] + line[s, 1]
+            value = memo[a + pad, b + pad]
+            if np.isnan(value):
+                value = beam_gain(codes, table, top, templates, starts[d], starts[d + 1], a, b, obstacle_score)
+                memo[a + pad, b + pad] = value
+                touched[count] = (a + pad) * memo.shape[1] + b + pad
+                count += 1
+            total += value
         out[c] = total
 
 
@@ -532,7 +868,9 @@ def describe(kind: PathKind, poses: np.ndarray) -> str:
         delta = poses[-1][:3, 3] - poses[0][:3, 3]
         axis = "x" if abs(delta[0]) >= abs(delta[1]) else "y"
         sign = "+" if delta[0 if axis == "x" else 1] >= 0 else "−"
-        return f"linear sweep: {np.linalg.norm(delta) * 1000:.0f} mm along {sign}{axis}"
+        tilt = math.degrees(tilt_angle(poses[0]))
+        held = f", probe held tilted {tilt:+.0f}° about the contact line" if round(tilt) else ""
+        return f"linear sweep: {np.linalg.norm(delta) * 1000:.0f} mm along {sign}{axis}{held}"
     if kind == PathKind.REFINE:
         return "refine: hold the probe along the blurred surface's normal"
     return "initial scan"

@@ -3,7 +3,8 @@ the 2D studies: what a cell is worth, and what a ray that marches through cells 
 
 ``cell_weights``, ``blocked_after_obstacle`` and ``ray_gain`` define the rules on arrays;
 ``weight_table`` and ``column_gains`` are the same rules in the form the planner's compiled
-kernels use (a lookup table, and one fused pass down every vertical voxel column).
+kernels use (a lookup table, and one fused pass down every vertical voxel column);
+``beam_template`` and ``beam_gain`` march a tilted beam (the voxels it crosses, once each).
 """
 from __future__ import annotations
 
@@ -76,3 +77,47 @@ def column_gains(state, priority, top, bottom, table, obstacle_score):
             visible[ix, iy] = total
             gain[ix, iy] = total + obstacle_score if blocked else total
     return gain, visible
+
+
+def beam_template(direction: np.ndarray, voxel_size: float, depth: float) -> np.ndarray:
+    """(n, 3) integer voxel offsets, in beam order and each once, that a beam along ``direction``
+    (unit, into the tissue) crosses from the centre of its first voxel's top face down to
+    ``depth``, sampled every half voxel like the planner's march.
+
+    The offsets are relative to that first voxel, so one template serves every start column of a
+    direction (translation invariance is what makes tilted candidates affordable); straight down
+    it is [0, 0, 0], [0, 0, −1], …, the layers ``column_gains`` walks for the image depth.
+    """
+    half = 0.5 * voxel_size
+    samples = np.arange(int(np.ceil(depth / half - 1e-9)))            # sample k at k·half < depth
+    points = np.array([0.5, 0.5, 1.0 - 1e-9]) + 0.5 * samples[:, None] * np.asarray(direction, dtype=float)
+    cells = np.floor(points).astype(np.int64)
+    new = np.ones(len(cells), dtype=bool)
+    new[1:] = np.any(cells[1:] != cells[:-1], axis=1)
+    return cells[new]
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def beam_gain(codes, table, top, template, first, last, ix0, iy0, obstacle_score):
+    """``ray_gain`` of the beam ``template[first:last]`` started in the top tissue layer of column
+    (ix0, iy0): the weights it crosses before its first obstacle, plus ``obstacle_score`` there.
+
+    A voxel weighs ``table[codes[voxel]]``; a negative entry is an obstacle. ``top`` is each
+    column's top tissue layer. A column beyond the map starts at the height of the nearest map
+    column, and its beam counts what it crosses once it enters the map.
+    """
+    nx, ny = top.shape
+    iz0 = top[min(max(ix0, 0), nx - 1), min(max(iy0, 0), ny - 1)]
+    total = 0.0
+    for k in range(first, last):
+        iz = iz0 + template[k, 2]
+        if iz < 0:
+            break
+        ix = ix0 + template[k, 0]
+        iy = iy0 + template[k, 1]
+        if 0 <= ix < nx and 0 <= iy < ny:
+            weight = table[codes[ix, iy, iz]]
+            if weight < 0.0:
+                return total + obstacle_score
+            total += weight
+    return total

@@ -2,7 +2,8 @@
 """rostest driver (test/fuzz.test): hostile messages mixed with valid ones on every ROS input of
 calculation_node, operator_node and simulation_node (≥ 10,000 in all; the count is asserted).
 
-calculation_node (/us/image, /tf, /tf_static, /guide/confirm_path): each bad input is sent with
+calculation_node (/us/image, /tf, /tf_static, /guide/confirm_path and RViz's path-done button on
+/guide/path_done/feedback): each bad input is sent with
 the reason it must be counted under (the order of the node's checks decides it: see
 _on_image, _check_image, tracking.TrackedTransforms.add and conversions.image_to_array), and
 the counters must match exactly where the reason is deterministic; every valid image (textured
@@ -43,6 +44,7 @@ import rostest
 from geometry_msgs.msg import Point, Pose, Quaternion, TransformStamped
 from sensor_msgs.msg import Image
 from tf2_msgs.msg import TFMessage
+from visualization_msgs.msg import InteractiveMarkerFeedback
 
 from freehand_us_guide.geometry import invert_pose, quaternion_from_matrix, upright_probe_pose
 from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
@@ -189,6 +191,7 @@ class FuzzTest(unittest.TestCase):
         cls.tf_pub = rospy.Publisher("/tf", TFMessage, queue_size=2000)
         cls.static_pub = rospy.Publisher("/tf_static", TFMessage, queue_size=500)
         cls.image_pub = rospy.Publisher("/us/image", Image, queue_size=200)
+        cls.button_pub = rospy.Publisher("/guide/path_done/feedback", InteractiveMarkerFeedback, queue_size=200)
         # Textured tissue: speckle around grey 30 with a brighter layer, as a B-mode frame of agar.
         cls.tissue = []
         for _ in range(6):
@@ -528,6 +531,8 @@ class FuzzTest(unittest.TestCase):
                 self.fuzz_round(index)
             if index % 6 == 2:
                 latencies.append(self.future_then_valid())
+            if index == 10:
+                self.button_burst()
             if index in (20, 40):
                 self.confirm_burst()
             if index == 30:
@@ -627,6 +632,57 @@ class FuzzTest(unittest.TestCase):
         self.report.setdefault("confirm_bursts", []).append(
             {"path": current, "calls": len(answers), "succeeded": len(won), "next": following,
              "planning_s": round(self.status.last_planning_time, 3)})
+
+    def button_burst(self):
+        """RViz's 'path done' button (interactive marker feedback): clicks on markers that do not
+        exist and other events on the current one change nothing; 50 clicks on it complete it once,
+        the clicks that reach the node before its button is replaced are stale_confirm (the
+        others find no marker). One click on the next path's button then completes that one:
+        every click before it has been taken."""
+        status = self.settle("before the button")
+        current, completed = status.current_path_id, status.paths_completed
+        self.assertGreater(status.paths_suggested, completed, f"no path to confirm: {status.next_action}")
+        self.wait_connections(self.button_pub)
+        stale = self.drops(status)["stale_confirm"]
+
+        def feedback(name, event, **fields):
+            message = InteractiveMarkerFeedback(client_id="/fuzz", marker_name=name, control_name="done",
+                                                event_type=event, **fields)
+            message.header.frame_id = "map"
+            return message
+
+        nan = float("nan")
+        hostile = [feedback(name, InteractiveMarkerFeedback.BUTTON_CLICK)
+                   for name in ("path_abc", "path_", "", "path_999999", "path_-1", "fuzz", "PATH_%d" % current,
+                                "path_%d " % current, "path_0x0", "path_%d" % (2 ** 40))] * 5
+        hostile += [feedback("path_%d" % current, event, pose=Pose(position=Point(nan, 0, 1e300),
+                                                                   orientation=Quaternion(0, 0, 0, 0)),
+                             menu_entry_id=7)
+                    for event in (InteractiveMarkerFeedback.KEEP_ALIVE, InteractiveMarkerFeedback.POSE_UPDATE,
+                                  InteractiveMarkerFeedback.MENU_SELECT, InteractiveMarkerFeedback.MOUSE_DOWN,
+                                  InteractiveMarkerFeedback.MOUSE_UP, 99)] * 5
+        for message in hostile:
+            self.button_pub.publish(message)
+        for _ in range(50):
+            self.button_pub.publish(feedback("path_%d" % current, InteractiveMarkerFeedback.BUTTON_CLICK))
+        self.wait_until(lambda: self.status.paths_completed == completed + 1
+                        and self.status.current_path_id != current, 30.0, "a click to complete the path")
+        following = self.status.current_path_id
+        # interactive_markers refuses a client's feedback for 1 s after a marker appears unless its
+        # client_id is the marker's last one, "" for a new marker: the click comes as that client.
+        click = feedback("path_%d" % following, InteractiveMarkerFeedback.BUTTON_CLICK)
+        click.client_id = ""
+        self.button_pub.publish(click)
+        self.wait_until(lambda: self.status.paths_completed == completed + 2, 30.0,
+                        "a click on the next path's button")
+        clicked = self.drops()["stale_confirm"] - stale
+        self.assertTrue(0 <= clicked <= 49, f"{clicked} stale clicks counted of 49")
+        self.ledger.expected["stale_confirm"] += clicked
+        self.ledger.hostile["button"] += len(hostile) + 49
+        status = self.settle("button burst")
+        self.assertEqual(status.paths_completed, completed + 2, "paths completed by the button")
+        self.report["button_burst"] = {"path": current, "hostile_feedback": len(hostile), "clicks": 50,
+                                       "stale_counted": clicked, "then_path": following}
 
     def flood(self):
         """50 frames of 4000×4000 (16 MB each) behind an image that waits for its pose: the

@@ -169,6 +169,8 @@ class GuideSession:
         if self.map.coverage() >= self.config.coverage_threshold or guided >= self.config.max_paths:
             return None
         started = time.perf_counter()
+        # Algorithm 2: the priority map follows the map before every plan (counted in the planning time).
+        self.map.update_priority(self.planner.config.priority_margin)
         path = self.strategy.next_path(self._planning_map(), self._next_id, previous)
         self.last_planning_time = time.perf_counter() - started
         if path is None:

@@ -47,12 +47,51 @@ class VoxelMap:
         self.state = np.zeros(self.shape, dtype=np.uint8)
         self.blurred = np.zeros(self.shape, dtype=bool)
         self.weak = np.zeros(self.shape, dtype=bool)
-        self.priority = np.zeros(self.shape, dtype=bool)
+        self.priority = self._box_priority()
+
+    def _box_priority(self) -> np.ndarray:
+        """The voxels inside the configured priority boxes."""
+        priority = np.zeros(self.shape, dtype=bool)
         centers = self.axis_centers()
-        for box in config.priority_boxes:
+        for box in self.config.priority_boxes:
             lo, hi = np.asarray(box[:3]), np.asarray(box[3:])
             inside = [(c >= lo[a]) & (c <= hi[a]) for a, c in enumerate(centers)]
-            self.priority[np.ix_(*inside)] = True
+            priority[np.ix_(*inside)] = True
+        return priority
+
+    def update_priority(self, inclusion_margin: float) -> None:
+        """The priority map of the thesis's Algorithm 2, for the map as it is now: the priority
+        boxes, and the unknown voxels that are likely worth a view — in a known obstacle's
+        acoustic shadow (below an obstacle voxel of their column: the beams that found it were
+        stopped there) and within ``inclusion_margin`` (m, at least one voxel, a cube) of a found
+        inclusion, where the target's surface goes on. Recomputed whole, so voxels that became
+        known or lost their reason drop out; array operations only (5 ms at 1 mm, see
+        docs/benchmarks.md)."""
+        unknown = self.state == voxel_state.UNKNOWN
+        obstacle = self.state == voxel_state.OBSTACLE
+        # Layer index (iz = 0 at the bottom) of each column's highest obstacle voxel, −1 without one.
+        highest = np.where(obstacle.any(axis=2), self.shape[2] - 1 - np.argmax(obstacle[..., ::-1], axis=2), -1)
+        shadow = np.arange(self.shape[2])[None, None, :] < highest[..., None]
+        near = np.zeros(self.shape, dtype=bool)
+        inclusion = self.state == voxel_state.INCLUSION
+        if inclusion.any():
+            # Grown within the inclusions' bounding box widened by the margin only: most of the map has none.
+            reach = max(1, int(round(inclusion_margin / self.voxel_size)))
+            box = []
+            for axis in range(3):
+                present = np.flatnonzero(inclusion.any(axis=tuple(a for a in range(3) if a != axis)))
+                box.append(slice(max(present[0] - reach, 0), present[-1] + reach + 1))
+            grown = inclusion[tuple(box)]
+            for axis in range(3):
+                seed = grown
+                grown = seed.copy()
+                for shift in range(1, min(reach, seed.shape[axis] - 1) + 1):
+                    ahead, behind = [slice(None)] * 3, [slice(None)] * 3
+                    ahead[axis], behind[axis] = slice(shift, None), slice(None, -shift)
+                    grown[tuple(ahead)] |= seed[tuple(behind)]
+                    grown[tuple(behind)] |= seed[tuple(ahead)]
+            near[tuple(box)] = grown
+        self.priority = self._box_priority() | (unknown & (shadow | near))
 
     @property
     def size(self) -> int:

@@ -63,7 +63,9 @@ OPERATOR_HOSTILE = 600
 SIM_HOSTILE = 2000
 MIN_HOSTILE = 10_000
 LATENCY_MARGIN = 0.5        # s on top of node/tf_timeout for registration after a future stamp
-RSS_ALLOWANCE = 96 * 2 ** 20  # bytes in flight besides the queue: rospy's read buffer, one deserialised frame
+# Bytes in flight besides the queue: rospy's recv chunk, read buffer, its slice and the deserialised
+# message of a 16 MB frame, and the frame being checked (measured +60 to +115 MB in all).
+RSS_ALLOWANCE = 160 * 2 ** 20
 TF_CACHE = 120.0            # calculation_node's tf cache (stale_transform beyond it)
 QUATERNION_TOLERANCE = 1e-3
 FRAMES = ("map", "camera_link", "probe", "us_image")
@@ -685,8 +687,9 @@ class FuzzTest(unittest.TestCase):
                                        "stale_counted": clicked, "then_path": following}
 
     def flood(self):
-        """50 frames of 4000×4000 (16 MB each) behind an image that waits for its pose: the
-        queue is bounded in bytes (node/queue_bytes), so is the node's memory."""
+        """50 frames of 4000×4000 (16 MB each) behind images that wait for their pose (one before
+        every fifth frame, each holding the main loop up to node/tf_timeout): the queue is bounded
+        in bytes (node/queue_bytes), so is the node's memory."""
         self.settle("before the flood")
         pid = node_pid("/calculation_node")
         baseline = rss(pid)
@@ -701,13 +704,12 @@ class FuzzTest(unittest.TestCase):
         sampler.start()
         size = 4000
         huge = bytes([30]) * (size * size)
-        # Within node/max_future, after every tracker sample: it waits tf_timeout past its stamp.
-        blocker = self.tissue_image(now_ns() + int(0.8 * self.max_future * NS))
-        self.image_pub.publish(blocker)
         for k in range(50):
+            if k % 5 == 0:                  # within node/max_future, after every tracker sample
+                self.image_pub.publish(self.tissue_image(now_ns() + int(0.8 * self.max_future * NS)))
             self.image_pub.publish(image(max(self.last_valid, 1) + (k + 1) * US, huge, size, size, size))
-        self.ledger.pool += 51
-        self.ledger.hostile["image"] += 51
+        self.ledger.pool += 60
+        self.ledger.hostile["image"] += 60
         status = self.settle("flood", timeout=60.0)
         stop.set()
         sampler.join()
@@ -717,7 +719,8 @@ class FuzzTest(unittest.TestCase):
                                 "rss_peak_mb": round(max(peak) / 2 ** 20, 1),
                                 "bound_mb": round(bound / 2 ** 20, 1),
                                 "queue_full": drops["queue_full"], "samples": len(peak)}
-        self.assertLess(max(peak), bound, f"RSS {max(peak) / 2 ** 20:.0f} MB while 800 MB of images flooded in")
+        self.assertLess(max(peak), bound, f"RSS {max(peak) / 2 ** 20:.0f} MB while 800 MB of images flooded in "
+                                          f"(bound {bound / 2 ** 20:.0f} MB)")
         self.assertGreater(drops["queue_full"], 0, "the flood never filled the queue: the bound was not exercised")
         # One image larger than the whole queue is refused on arrival.
         over = int(math.isqrt(self.queue_bytes)) + 64

@@ -195,14 +195,6 @@ def scan_plane_estimates(response) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
             np.array([pose_to_matrix(p) for p in response.probe_pose], dtype=float).reshape(-1, 4, 4))
 
 
-def scan_plane_estimates(response) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """EstimateScanPlane's answer as arrays: valid (n,), inner normals and skin points (n, 3), probe poses (n, 4, 4)."""
-    return (np.array(response.valid, dtype=bool),
-            np.array([[v.x, v.y, v.z] for v in response.inner_normal], dtype=float).reshape(-1, 3),
-            np.array([[p.x, p.y, p.z] for p in response.skin_point], dtype=float).reshape(-1, 3),
-            np.array([pose_to_matrix(p) for p in response.probe_pose], dtype=float).reshape(-1, 4, 4))
-
-
 def diagnostics(name: str, level: int, message: str, values: dict, stamp) -> DiagnosticArray:
     """One device's state for /diagnostics: its counters as key-value pairs (hardware id = the
     part of ``name`` after ': ', the address)."""

@@ -75,3 +75,27 @@ def test_samples_out_of_order_within_the_cache_are_kept(tracking):
     tracking.add(transform(NOW - 0.5, x=1.0), static=False)     # late but within the cache
     assert tracking.gap_at("map", "probe", NOW - 0.75) == pytest.approx(0.5)
     assert tracking.lookup("map", "probe", rospy.Time.from_sec(NOW - 0.5))[0, 3] == pytest.approx(1.0)
+
+
+def test_the_probe_chain_cannot_be_re_parented():
+    chain = {"camera_link": ("map", False), "probe": ("camera_link", True)}
+    tracking = TrackedTransforms(cache_time=10.0, max_future=0.5, max_gap=0.5,
+                                 clock=lambda: rospy.Time.from_sec(NOW), chain=chain)
+    tracking.add(transform(0.0, "camera_link", "probe"), static=True)
+    assert reason(tracking, transform(NOW, "map", "probe")) == "bad_frame"              # a second parent
+    assert reason(tracking, transform(0.0, "map", "camera_link"), static=True) == "bad_frame"   # made static
+    assert reason(tracking, transform(NOW, "odom", "camera_link")) == "bad_frame"
+    tracking.add(transform(NOW, "map", "camera_link"), static=False)
+    tracking.add(transform(NOW, "map", "elsewhere"), static=False)                       # other frames: free
+
+
+def test_repeated_samples_and_endless_frame_names_are_bounded(tracking, monkeypatch):
+    for t in (NOW - 0.3, NOW - 0.2, NOW - 0.1):
+        tracking.add(transform(t), static=False)
+    tracking.add(transform(NOW - 0.2), static=False)            # a repeat of an older sample: no duplicate
+    assert list(tracking.samples["camera_link"]) == pytest.approx([NOW - 0.3, NOW - 0.2, NOW - 0.1])
+    monkeypatch.setattr("freehand_us_guide.ros.tracking.MAX_FRAMES", 5)
+    for i in range(3):
+        tracking.add(transform(NOW, "map", f"frame_{i}"), static=False)
+    assert reason(tracking, transform(NOW, "map", "frame_3")) == "bad_frame"
+    tracking.add(transform(NOW, "map", "frame_0"), static=False)     # a known one still passes

@@ -927,9 +927,6 @@ class FuzzTest(unittest.TestCase):
         self.assertFalse(foreign, f"{len(foreign)} images not stamped with a valid pose's time")
         self.assertTrue(all(mean > 0 for *_, mean in images), "black images")
 
-    @unittest.skip("calculation_node takes a wrong parent on the probe's chain: one dynamic map → probe makes every "
-                   "later image pose_outside, one static map → camera_link turns tf_gap off for good (reported with a "
-                   "patch to tracking.TrackedTransforms.add); enable once it refuses them")
     def test_5_wrong_parents_on_the_probe_chain(self):
         """Transforms that re-parent a frame of map → camera_link → probe → us_image, or make a
         tracked one static: each counted (under whichever reason), none changes later poses."""

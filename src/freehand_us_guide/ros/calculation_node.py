@@ -143,7 +143,7 @@ class CalculationNode:
         elif not node.roi_auto:
             self._build_core(VoxelMap(self.config.roi), self.probe.image, self.config.planner)
 
-        self.tracking = TrackedTransforms(TF_CACHE, node.max_future, node.max_tf_gap)
+        self.tracking = TrackedTransforms(TF_CACHE, node.max_future, node.max_tf_gap, chain=self._chain())
         rospy.Subscriber("/tf", TFMessage, self._on_tf, callback_args=False, queue_size=200)
         rospy.Subscriber("/tf_static", TFMessage, self._on_tf, callback_args=True, queue_size=200)
         self.status_pub = rospy.Publisher("guide/status", GuideStatus, queue_size=5)
@@ -160,6 +160,11 @@ class CalculationNode:
         self.tuning_servers = [TuningServer(kind, functools.partial(self._on_tuning, section), namespace=f"~{section}")
                                for section, kind in (("analysis", AnalysisTuning), ("session", SessionTuning))]
         rospy.Subscriber("us/image", Image, self._on_image, queue_size=50, buff_size=2 ** 24)
+
+    def _chain(self) -> dict:
+        """The probe's frames, each with the only parent it may have and whether it is static."""
+        f = self.frames
+        return {f.camera: (f.map, False), f.probe: (f.camera, True), f.image: (f.probe, True)}
 
     def _build_core(self, voxel_map: VoxelMap, geometry: ImageGeometry, planner_config,
                     session: GuideSession | None = None) -> None:
@@ -212,7 +217,8 @@ class CalculationNode:
         """Register the images that came while the node was down (and after its last saved state)
         from the session's recording, in order, before the live ones: nothing acquired is lost."""
         since = self.last_stamp
-        tracking = TrackedTransforms(RECOVERY_CACHE, self.config.node.max_future, self.config.node.max_tf_gap)
+        tracking = TrackedTransforms(RECOVERY_CACHE, self.config.node.max_future, self.config.node.max_tf_gap,
+                                     chain=self._chain())
         recovered = []
         for kind, message in recorded_inputs(self.session_dir, rospy.resolve_name("us/image"), since.to_sec()):
             if kind == "image":
@@ -409,19 +415,20 @@ class CalculationNode:
 
     def _process_image(self) -> bool:
         """Register the oldest queued image if its pose is known; False when there was nothing to do."""
-        if not self.images:
-            return False
-        queued = self.images[0]
+        with self.queue_lock:
+            if not self.images:
+                return False
+            queued = self.images[0]
         try:
             checked = self._check_image(queued.message, queued.arrival)
         except InvalidInput as error:
-            self._pop_image()
-            self._drop(error.reason, str(error))
+            if self._pop_image(queued):
+                self._drop(error.reason, str(error))
             return True
         if checked is None:
             return False            # wait for tf a little longer
-        self._pop_image()
-        self._register(*checked, queued.message.header.stamp)
+        if self._pop_image(queued):
+            self._register(*checked, queued.message.header.stamp)
         return True
 
     def _check_image(self, message: Image, arrival: float | None,
@@ -442,9 +449,14 @@ class CalculationNode:
             raise InvalidInput("no_contact", "image is dark: the probe is not coupled to the skin")
         return image, pose
 
-    def _pop_image(self) -> None:
+    def _pop_image(self, queued: QueuedImage) -> bool:
+        """Take ``queued`` off the queue; False when _on_image evicted it meanwhile (counted queue_full)."""
         with self.queue_lock:
-            self.queued_bytes -= len(self.images.popleft().message.data)
+            if not self.images or self.images[0] is not queued:
+                return False
+            self.images.popleft()
+            self.queued_bytes -= len(queued.message.data)
+            return True
 
     def _register(self, image: np.ndarray, pose: np.ndarray, stamp: rospy.Time, live: bool = True) -> None:
         self.last_stamp = stamp

@@ -19,17 +19,20 @@ from .conversions import InvalidInput, transform_to_matrix
 
 # tf2 refuses a quaternion whose squared norm is 1e-5 off; a float32 tracker is within 1e-7.
 QUATERNION_TOLERANCE = 1e-3
+MAX_FRAMES = 1000        # tracked frames kept; a stream of new frame names must not grow without end
 
 
 class TrackedTransforms:
     """A tf2 buffer fed through checks, with each dynamic frame's sample times kept for gaps."""
 
-    def __init__(self, cache_time: float, max_future: float, max_gap: float, clock=rospy.Time.now):
+    def __init__(self, cache_time: float, max_future: float, max_gap: float, clock=rospy.Time.now,
+                 chain: dict[str, tuple[str, bool]] | None = None):
         self.buffer = tf2_ros.Buffer(cache_time=rospy.Duration(cache_time), debug=False)
         self.cache_time = cache_time
         self.max_future = max_future
         self.max_gap = max_gap
         self.clock = clock
+        self.chain = dict(chain or {})       # child → (parent, static) the lookups rely on
         self.parent: dict[str, str] = {}
         self.static: set[str] = set()
         self.samples: dict[str, collections.deque] = collections.defaultdict(collections.deque)
@@ -42,6 +45,12 @@ class TrackedTransforms:
             raise InvalidInput("bad_transform", f"empty frame id ('{parent}' → '{child}')")
         if parent == child:
             raise InvalidInput("bad_transform", f"'{child}' transformed to itself")
+        if child in self.chain and self.chain[child] != (parent, static):
+            want, fixed = self.chain[child]
+            raise InvalidInput("bad_frame", f"{'static ' if static else ''}{parent} → {child}: '{child}' is "
+                                            f"{'a static' if fixed else 'a tracked'} child of '{want}'")
+        if child not in self.parent and len(self.parent) >= MAX_FRAMES:
+            raise InvalidInput("bad_frame", f"{parent} → {child}: more than {MAX_FRAMES} frames")
         transform_to_matrix(transform.transform)          # NaN, Inf, zero quaternion
         q = transform.transform.rotation
         norm = float(np.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w))
@@ -64,9 +73,10 @@ class TrackedTransforms:
             raise InvalidInput("stale_transform", f"{parent} → {child} stamped {samples[-1] - stamp:.3f} s "
                                                   "before its latest sample")
         if samples and stamp <= samples[-1]:
-            if stamp == samples[-1]:
-                return                                    # a repeat of the latest sample
-            bisect.insort(samples, stamp)
+            index = bisect.bisect_left(samples, stamp)
+            if samples[index] == stamp:
+                return                                    # a repeat: tf2 would warn TF_REPEATED_DATA
+            samples.insert(index, stamp)
         else:
             samples.append(stamp)
         while samples and samples[0] < samples[-1] - self.cache_time:

@@ -178,13 +178,13 @@ def node_tree(commit: str) -> tuple[pathlib.Path, str]:
 
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", commit], check=True, capture_output=True,
                          text=True).stdout.strip()
-    folder = pathlib.Path(tempfile.gettempdir()) / f"bench_soak_node_{sha[:12]}"
+    folder = pathlib.Path(tempfile.gettempdir()) / f"bench_soak_tree_{sha[:12]}"
     if (folder / "complete").exists():
         return folder / "scripts" / "calculation_node", str(folder / "src")
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "src/freehand_us_guide",
-                              "scripts/calculation_node"], check=True, capture_output=True).stdout
+                              "scripts/calculation_node", "config"], check=True, capture_output=True).stdout
     subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
     built = pathlib.Path(freehand_us_guide.msg.__file__).resolve().parents[1]
     package = folder / "src" / "freehand_us_guide"
@@ -700,7 +700,16 @@ def scale_main(argv: list[str]) -> int:
     parser.add_argument("--probe-config", type=pathlib.Path, default=CONFIG / "probe.yaml")
     parser.add_argument("--phantom", type=pathlib.Path, default=CONFIG / "phantom_thesis.yaml")
     parser.add_argument("--simulation-config", type=pathlib.Path, default=CONFIG / "simulation.yaml")
+    parser.add_argument("--commit", default=None, metavar="REV",
+                        help="measure the package (and config/) of this git commit instead of the working tree's")
     args = parser.parse_args(argv)
+    if args.commit:
+        _, python_path = node_tree(args.commit)
+        rest = [a for i, a in enumerate(argv) if a != "--commit" and (i == 0 or argv[i - 1] != "--commit")
+                and not a.startswith("--commit=")]
+        code = "import sys; from freehand_us_guide.bench.soak import scale_main; sys.exit(scale_main(sys.argv[1:]))"
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([python_path, os.environ.get("PYTHONPATH", "")]))
+        return subprocess.run([sys.executable, "-c", code, *rest], env=env).returncode
     import rospy
 
     from ..config import load_yaml
@@ -808,6 +817,7 @@ def scale_main(argv: list[str]) -> int:
     started = time.perf_counter()
     voxel_map.inclusion_boundary()
     boundary_s = time.perf_counter() - started
+    state = _time_state(session)
 
     register, analyze = np.array(times["register"]), np.array(times["analyze"])
     ms = 1e3
@@ -838,14 +848,38 @@ def scale_main(argv: list[str]) -> int:
         f"status_cpu_ms_{tag}": round(ms * statistics.median(status_cpu), 2),
         f"coverage_ms_{tag}": round(ms * statistics.median(coverage_s), 2),
         f"inclusion_boundary_ms_{tag}": round(ms * boundary_s, 1),
+        **{f"{key}_{tag}": value for key, value in state.items()},
         "map_build_s": round(build_s, 3), "coverage": round(voxel_map.coverage(), 4),
         "rss_mb": round(proc_status(os.getpid())["VmHWM"] / 1024.0, 1),
-        "load_average": load_average(), "machine": _machine(),
+        "load_average": load_average(), "machine": _machine(), "source": str(ROOT),
     }
     if tag == "0p5mm":
         result["goals_met"] = goals_met(result)
     print(json.dumps(result))
     return 0
+
+
+def _time_state(session) -> dict:
+    """The crash-safe state's cost where the module exists: the snapshot the main loop takes
+    (every node/save_period s and after each path) and the write its store thread does."""
+    try:
+        from ..io.session_state import snapshot, write_state
+    except ImportError:
+        return {}
+    extras = {"coverage_log": [(float(t), 0.5) for t in range(6000)], "drops": {}}   # 10 min of the 10 Hz log
+    times = []
+    for _ in range(5):
+        started = time.perf_counter()
+        state = snapshot(session, extras)
+        times.append(time.perf_counter() - started)
+    with tempfile.TemporaryDirectory() as folder:
+        path = pathlib.Path(folder) / "state.npz"
+        started, started_cpu = time.perf_counter(), time.thread_time()
+        write_state(path, state)
+        write_s, write_cpu = time.perf_counter() - started, time.thread_time() - started_cpu
+        size = path.stat().st_size
+    return {"state_snapshot_ms": round(1e3 * statistics.median(times), 1), "state_write_ms": round(1e3 * write_s, 1),
+            "state_write_cpu_ms": round(1e3 * write_cpu, 1), "state_mb": round(size / 2 ** 20, 2)}
 
 
 def _tag(voxel_size: float) -> str:

@@ -1,4 +1,27 @@
 # Progress of a guided scan session.
+
+# Phases (session.Phase in the core; test_conversions keeps them equal).
+string INITIAL=INITIAL
+string GUIDING=GUIDING
+string BLURRED=BLURRED
+string DONE=DONE
+# Why calculation_node rejected an input: the names in drop_reasons (README, "Inputs the node rejects").
+string BAD_ENCODING=bad_encoding
+string BAD_SIZE=bad_size
+string EMPTY_IMAGE=empty_image
+string BAD_FRAME=bad_frame
+string BAD_STAMP=bad_stamp
+string FUTURE_STAMP=future_stamp
+string OUT_OF_ORDER=out_of_order
+string NO_TF=no_tf
+string TF_GAP=tf_gap
+string BAD_TRANSFORM=bad_transform
+string STALE_TRANSFORM=stale_transform
+string POSE_OUTSIDE=pose_outside
+string NO_CONTACT=no_contact
+string QUEUE_FULL=queue_full
+string STALE_CONFIRM=stale_confirm
+
 std_msgs/Header header
 string phase                    # INITIAL, GUIDING, BLURRED, DONE
 float64 coverage                # known voxels / all voxels of the region of interest, in [0, 1]

@@ -75,3 +75,13 @@ def test_diagnostics_carry_the_counters_and_the_address():
     status = array.status[0]
     assert status.hardware_id == "127.0.0.1:5000" and status.level == DiagnosticStatus.WARN
     assert [(v.key, v.value) for v in status.values] == [("frames_published", "3"), ("dropped_truncated", "2")]
+
+
+def test_the_status_message_names_the_core_phases_and_the_node_counts_every_drop_reason():
+    from freehand_us_guide.msg import GuideStatus
+    from freehand_us_guide.ros.calculation_node import DROP_REASONS
+    from freehand_us_guide.session import Phase
+
+    assert [getattr(GuideStatus, phase.name) for phase in Phase] == [phase.value for phase in Phase]
+    assert len(DROP_REASONS) == 15 and len(set(DROP_REASONS)) == 15
+    assert "tf_gap" in DROP_REASONS and "INITIAL" not in DROP_REASONS

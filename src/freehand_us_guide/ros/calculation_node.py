@@ -49,9 +49,8 @@ from .bag_io import recorded_inputs
 from .params import CalculationNodeConfig, calculation_config, read_config, read_probe_setup
 from .tracking import TrackedTransforms
 
-DROP_REASONS = ("bad_encoding", "bad_size", "empty_image", "bad_frame", "bad_stamp", "future_stamp", "out_of_order",
-                "no_tf", "tf_gap", "bad_transform", "stale_transform", "pose_outside", "no_contact", "queue_full",
-                "stale_confirm")
+# GuideStatus's constants NAME=name, in the message's order.
+DROP_REASONS = tuple(value for name, value in vars(GuideStatus).items() if name.isupper() and value == name.lower())
 TF_CACHE = 120.0          # s of transforms kept: images may queue behind a plan
 RECOVERY_CACHE = 24 * 3600.0  # s of recorded transforms a recovery may span
 LATENCY_WINDOW = 1000     # registrations the status's latency figures are taken over
@@ -263,20 +262,20 @@ class CalculationNode:
         self.last_arrival = time.monotonic()
         size = len(message.data)
         if size > self.config.node.queue_bytes:
-            self._drop("bad_size", f"{size} bytes, more than node/queue_bytes {self.config.node.queue_bytes}")
+            self._drop(GuideStatus.BAD_SIZE, f"{size} bytes, more than node/queue_bytes {self.config.node.queue_bytes}")
             return
         if message.header.stamp.is_zero():
-            self._drop("bad_stamp", "image stamped 0")
+            self._drop(GuideStatus.BAD_STAMP, "image stamped 0")
             return
         ahead = (message.header.stamp - rospy.Time.now()).to_sec()
         if ahead > self.config.node.max_future:
-            self._drop("future_stamp", f"image stamped {ahead:.3f} s ahead of the clock")
+            self._drop(GuideStatus.FUTURE_STAMP, f"image stamped {ahead:.3f} s ahead of the clock")
             return
         with self.queue_lock:
             while self.images and (len(self.images) >= self.config.node.queue_size
                                    or self.queued_bytes + size > self.config.node.queue_bytes):
                 self.queued_bytes -= len(self.images.popleft().message.data)
-                self._drop("queue_full", "registration is behind; dropped the oldest image")
+                self._drop(GuideStatus.QUEUE_FULL, "registration is behind; dropped the oldest image")
             self.images.append(QueuedImage(message, self.last_arrival))
             self.queued_bytes += size
             if self.first_live_stamp is None:
@@ -314,7 +313,7 @@ class CalculationNode:
                 reason = f"path {pending.path_id} is not the suggested path"
             if current is not None:
                 reason += f"; the suggested path is {current.id}"
-            self._drop("stale_confirm", reason)
+            self._drop(GuideStatus.STALE_CONFIRM, reason)
             pending.answer(False, reason, current.id if current is not None else 0)
 
     def _on_tuning(self, section: str, values, _level: int):
@@ -437,16 +436,18 @@ class CalculationNode:
         with the reason it is not. ``recorded``: the recording's transforms (recovery), then the live ones."""
         stamp = message.header.stamp
         if stamp <= self.last_stamp:
-            raise InvalidInput("out_of_order", f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
+            raise InvalidInput(GuideStatus.OUT_OF_ORDER,
+                               f"stamp {stamp.to_sec():.3f} not after {self.last_stamp.to_sec():.3f}")
         if message.header.frame_id != self.frames.image:
-            raise InvalidInput("bad_frame", f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
+            raise InvalidInput(GuideStatus.BAD_FRAME,
+                               f"frame '{message.header.frame_id}', expected '{self.frames.image}'")
         self._follow_geometry(message)
         image = image_to_array(message, self.geometry.rows, self.geometry.columns)
         pose = self._pose_at(stamp, arrival, recorded)
         if pose is None:
             return None
         if not self.analyzer.has_contact(image):
-            raise InvalidInput("no_contact", "image is dark: the probe is not coupled to the skin")
+            raise InvalidInput(GuideStatus.NO_CONTACT, "image is dark: the probe is not coupled to the skin")
         return image, pose
 
     def _pop_image(self, queued: QueuedImage) -> bool:
@@ -485,7 +486,8 @@ class CalculationNode:
         waited = time.monotonic() - arrival if arrival is not None else 0.0
         if recorded is None and (rospy.Time.now() - when).to_sec() < timeout and waited < timeout:
             return None
-        raise InvalidInput("no_tf", f"no {self.frames.map} → {self.frames.probe} at {when.to_sec():.3f}: {failure}")
+        raise InvalidInput(GuideStatus.NO_TF,
+                           f"no {self.frames.map} → {self.frames.probe} at {when.to_sec():.3f}: {failure}")
 
     def _pose_at(self, stamp: rospy.Time, arrival: float | None,
                  recorded: TrackedTransforms | None = None) -> np.ndarray | None:
@@ -496,7 +498,7 @@ class CalculationNode:
         lo, hi = self.map.bounds()
         distance = np.linalg.norm(np.maximum(0.0, np.maximum(lo - pose[:3, 3], pose[:3, 3] - hi)))
         if distance > self.config.node.max_pose_distance:
-            raise InvalidInput("pose_outside", f"probe {distance:.3f} m away from the region of interest")
+            raise InvalidInput(GuideStatus.POSE_OUTSIDE, f"probe {distance:.3f} m away from the region of interest")
         return pose
 
     def _track_pose(self) -> None:
@@ -531,7 +533,7 @@ class CalculationNode:
         if geometry is None or geometry == self.geometry:
             return
         if self.images_registered:
-            raise InvalidInput("bad_size", f"{message.height}×{message.width} after {self.images_registered} "
+            raise InvalidInput(GuideStatus.BAD_SIZE, f"{message.height}×{message.width} after {self.images_registered} "
                                f"frames of {self.geometry.rows}×{self.geometry.columns}")
         rospy.loginfo(f"image geometry from the source: {geometry.rows}×{geometry.columns} pixels of "
                       f"{geometry.spacing_u * 1e3:.4f} × {geometry.spacing_v * 1e3:.4f} mm")

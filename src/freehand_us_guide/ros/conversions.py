@@ -8,7 +8,7 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
-from freehand_us_guide.msg import ScanPath as ScanPathMsg
+from freehand_us_guide.msg import GuideStatus, ScanPath as ScanPathMsg
 
 from ..geometry import make_pose, matrix_from_quaternion, quaternion_from_matrix
 from ..scan_path import PathKind, ScanPath
@@ -37,9 +37,9 @@ def transform_to_matrix(transform: Transform) -> np.ndarray:
     t, q = transform.translation, transform.rotation
     values = np.array([t.x, t.y, t.z, q.x, q.y, q.z, q.w], dtype=float)
     if not np.all(np.isfinite(values)):
-        raise InvalidInput("bad_transform", "transform has NaN or Inf")
+        raise InvalidInput(GuideStatus.BAD_TRANSFORM, "transform has NaN or Inf")
     if np.linalg.norm(values[3:]) < 1e-6:
-        raise InvalidInput("bad_transform", "transform has a zero quaternion")
+        raise InvalidInput(GuideStatus.BAD_TRANSFORM, "transform has a zero quaternion")
     return make_pose(matrix_from_quaternion(values[3:]), values[:3])
 
 
@@ -71,14 +71,14 @@ def image_to_array(message: Image, rows: int | None = None, columns: int | None 
         channels = COLOUR_ENCODINGS[encoding]
     elif encoding != "mono8" and not (grey and encoding in GREY_ENCODINGS):
         accepted = ", ".join(GREY_ENCODINGS + tuple(COLOUR_ENCODINGS)) if grey else "mono8"
-        raise InvalidInput("bad_encoding", f"encoding '{encoding}', expected {accepted}"
+        raise InvalidInput(GuideStatus.BAD_ENCODING, f"encoding '{encoding}', expected {accepted}"
                            + (" (16-bit images are not supported)" if "16" in encoding else ""))
     if message.height == 0 or message.width == 0 or len(message.data) == 0:
-        raise InvalidInput("empty_image", "image has no pixels")
+        raise InvalidInput(GuideStatus.EMPTY_IMAGE, "image has no pixels")
     if rows is not None and columns is not None and (message.height, message.width) != (rows, columns):
-        raise InvalidInput("bad_size", f"{message.height}×{message.width}, expected {rows}×{columns}")
+        raise InvalidInput(GuideStatus.BAD_SIZE, f"{message.height}×{message.width}, expected {rows}×{columns}")
     if message.step < message.width * channels or len(message.data) < message.step * message.height:
-        raise InvalidInput("bad_size", f"step {message.step} and {len(message.data)} bytes do not fit")
+        raise InvalidInput(GuideStatus.BAD_SIZE, f"step {message.step} and {len(message.data)} bytes do not fit")
     data = np.frombuffer(message.data, dtype=np.uint8, count=message.step * message.height)
     data = data.reshape(message.height, message.step)
     if channels == 1:

@@ -15,6 +15,8 @@ import rospy
 import tf2_ros
 from geometry_msgs.msg import TransformStamped
 
+from freehand_us_guide.msg import GuideStatus
+
 from .conversions import InvalidInput, transform_to_matrix
 
 # tf2 refuses a quaternion whose squared norm is 1e-5 off; a float32 tracker is within 1e-7.
@@ -42,20 +44,20 @@ class TrackedTransforms:
         parent = transform.header.frame_id.lstrip("/")
         child = transform.child_frame_id.lstrip("/")
         if not parent or not child:
-            raise InvalidInput("bad_transform", f"empty frame id ('{parent}' → '{child}')")
+            raise InvalidInput(GuideStatus.BAD_TRANSFORM, f"empty frame id ('{parent}' → '{child}')")
         if parent == child:
-            raise InvalidInput("bad_transform", f"'{child}' transformed to itself")
+            raise InvalidInput(GuideStatus.BAD_TRANSFORM, f"'{child}' transformed to itself")
         if child in self.chain and self.chain[child] != (parent, static):
             want, fixed = self.chain[child]
-            raise InvalidInput("bad_frame", f"{'static ' if static else ''}{parent} → {child}: '{child}' is "
-                                            f"{'a static' if fixed else 'a tracked'} child of '{want}'")
+            raise InvalidInput(GuideStatus.BAD_FRAME, f"{'static ' if static else ''}{parent} → {child}: "
+                               f"'{child}' is {'a static' if fixed else 'a tracked'} child of '{want}'")
         if child not in self.parent and len(self.parent) >= MAX_FRAMES:
-            raise InvalidInput("bad_frame", f"{parent} → {child}: more than {MAX_FRAMES} frames")
+            raise InvalidInput(GuideStatus.BAD_FRAME, f"{parent} → {child}: more than {MAX_FRAMES} frames")
         transform_to_matrix(transform.transform)          # NaN, Inf, zero quaternion
         q = transform.transform.rotation
         norm = float(np.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w))
         if abs(norm - 1.0) > QUATERNION_TOLERANCE:
-            raise InvalidInput("bad_transform", f"{parent} → {child}: quaternion norm {norm:.6g}, not 1")
+            raise InvalidInput(GuideStatus.BAD_TRANSFORM, f"{parent} → {child}: quaternion norm {norm:.6g}, not 1")
         q.x, q.y, q.z, q.w = q.x / norm, q.y / norm, q.z / norm, q.w / norm
         if static:
             self.parent[child] = parent
@@ -63,15 +65,15 @@ class TrackedTransforms:
             self.buffer.set_transform_static(transform, "tracker")
             return
         if transform.header.stamp.is_zero():
-            raise InvalidInput("bad_stamp", f"{parent} → {child} stamped 0 (only /tf_static may be)")
+            raise InvalidInput(GuideStatus.BAD_STAMP, f"{parent} → {child} stamped 0 (only /tf_static may be)")
         stamp = transform.header.stamp.to_sec()
         now = self.clock().to_sec()
         if stamp > now + self.max_future:
-            raise InvalidInput("future_stamp", f"{parent} → {child} stamped {stamp - now:.3f} s ahead")
+            raise InvalidInput(GuideStatus.FUTURE_STAMP, f"{parent} → {child} stamped {stamp - now:.3f} s ahead")
         samples = self.samples[child]
         if samples and stamp < samples[-1] - self.cache_time:
-            raise InvalidInput("stale_transform", f"{parent} → {child} stamped {samples[-1] - stamp:.3f} s "
-                                                  "before its latest sample")
+            raise InvalidInput(GuideStatus.STALE_TRANSFORM,
+                               f"{parent} → {child} stamped {samples[-1] - stamp:.3f} s before its latest sample")
         if samples and stamp <= samples[-1]:
             index = bisect.bisect_left(samples, stamp)
             if samples[index] == stamp:
@@ -106,8 +108,8 @@ class TrackedTransforms:
         transform = self.buffer.lookup_transform(target, source, when)
         gap = self.gap_at(target, source, when.to_sec())
         if gap > self.max_gap:
-            raise InvalidInput("tf_gap", f"no tracker sample for {gap:.3f} s around {when.to_sec():.3f} "
-                                         f"(node/max_tf_gap {self.max_gap} s)")
+            raise InvalidInput(GuideStatus.TF_GAP, f"no tracker sample for {gap:.3f} s around {when.to_sec():.3f} "
+                               f"(node/max_tf_gap {self.max_gap} s)")
         return transform_to_matrix(transform.transform)
 
     def latest(self, target: str, source: str) -> np.ndarray:

@@ -80,7 +80,12 @@ class OperatorNode:
             answer = self.confirm(path_id=path_id)
             rospy.loginfo(f"operator: confirmed path {path_id}: {answer.message}")
         except (rospy.ServiceException, rospy.ROSException) as error:
-            rospy.logwarn(f"operator: could not confirm path {path_id}: {error}")
+            # The calculation node may be restarting: try again after confirm_delay (a confirm names
+            # its path, so a late one cannot complete another).
+            rospy.logwarn(f"operator: could not confirm path {path_id}: {error}; trying again")
+            with self.lock:
+                self.confirmed.discard(path_id)
+                self.finished_since = None
 
     def run(self) -> None:
         rospy.Timer(rospy.Duration(1.0 / self.rate), self._tick)

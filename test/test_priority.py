@@ -56,9 +56,9 @@ def test_the_planner_goes_under_the_obstacle_once_the_priority_map_is_updated():
     # nearer the last anchor. With the priority map the shadowed one wins.
     voxel_map = map_with_unknown()
     voxel_map.state[:] = voxel_state.BACKGROUND
-    voxel_map.state[8:12, 20:40, 20] = voxel_state.OBSTACLE              # a bar along y at x ≈ −40 mm
-    voxel_map.state[8:12, 20:40, 5:20] = voxel_state.UNKNOWN              # its shadow
-    voxel_map.state[48:52, 20:40, 5:20] = voxel_state.UNKNOWN             # open, at x ≈ +40 mm
+    voxel_map.state[8:10, 20:40, 20] = voxel_state.OBSTACLE              # a 4 mm bar along y at x ≈ −42 mm
+    voxel_map.state[8:10, 20:40, 5:20] = voxel_state.UNKNOWN              # its shadow, 600 voxels
+    voxel_map.state[48:50, 20:40, 5:20] = voxel_state.UNKNOWN             # open, at x ≈ +38 mm, 600 voxels
     planner = Planner(ImageGeometry())
     previous = np.array([0.01, 0.0])
     before = planner.next_path(voxel_map, 1, previous)
@@ -67,7 +67,7 @@ def test_the_planner_goes_under_the_obstacle_once_the_priority_map_is_updated():
     assert before.anchor[0, 3] > 0.02                                     # the open patch
     assert after.anchor[0, 3] < -0.02                                     # under the bar
     shadow = np.zeros(voxel_map.shape, dtype=bool)
-    shadow[8:12, 20:40, 5:20] = True
+    shadow[8:10, 20:40, 5:20] = True
     seen = shadow.reshape(-1)[planner.visible_voxels(voxel_map, after.poses)].sum()
     assert seen > 0.5 * shadow.sum()
 

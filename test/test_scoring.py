@@ -85,7 +85,7 @@ def test_beam_gain_is_ray_gain_of_the_voxels_its_template_crosses():
     table = weight_table(1.0, 2.0)
     codes = state + np.uint8(STATE_COUNT) * priority.view(np.uint8)
     signed = table.copy()
-    signed[[3, 3 + STATE_COUNT]] = -1.0
+    signed[[3, 3 + STATE_COUNT]] = -1.0                      # the obstacle codes
     top = np.full((12, 12), 15, np.int64)
     tilt, yaw = np.radians(35.0), np.radians(70.0)
     template = beam_template(np.array([-np.sin(yaw) * np.sin(tilt), np.cos(yaw) * np.sin(tilt), -np.cos(tilt)]),
@@ -98,3 +98,4 @@ def test_beam_gain_is_ray_gain_of_the_voxels_its_template_crosses():
         obstacle = state[tuple(cells.T)] == voxel_state.OBSTACLE
         expected = ray_gain(weights, obstacle, -100.0) if len(cells) else 0.0
         assert beam_gain(codes, signed, top, template, 0, len(template), ix0, iy0, -100.0) == expected
+

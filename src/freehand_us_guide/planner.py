@@ -173,11 +173,14 @@ class _Grid:
     each column's top tissue layer, and the penalty of a beam that meets an obstacle (a pooled
     beam stands for ``factor`` fine ones).
 
-    At factor 1 the code is state + STATE_COUNT · priority, so the grid costs one add. A pooled
-    voxel weighs (sum of its fine weights) / factor, what one fine beam collects crossing it if
-    the weight is spread evenly, so pooled scores estimate fine ones; it is an obstacle when it
-    holds at least factor² fine obstacle voxels (a fine layer's worth). Pooled weights are kept
-    in 254 steps. Layers are pooled from the top of the map down, so the skin layer stays whole.
+    At factor 1 the code is state + STATE_COUNT · priority, so the grid costs one add and its
+    scores are exact. A pooled voxel weighs (sum of its fine weights) / factor, what one fine beam
+    collects crossing it if the weight is spread evenly, in 254 geometric steps (±0.3 %). It is
+    an obstacle when every one of its fine columns holds an obstacle voxel: a sheet stops the
+    beams that cross it, a rim lets them pass into the shadow beyond, as the best tilted views
+    do. On the coarsest grid, whose voxels are as large as the obstacles (8–10 mm), no rule
+    serves both (see Planner._best_tilted), so it comes twice: with obstacles and without.
+    Layers are pooled from the top of the map down, so the skin layer stays whole.
     """
 
     def __init__(self, codes: np.ndarray, table: np.ndarray, top: np.ndarray, factor: int,
@@ -187,14 +190,20 @@ class _Grid:
         self.obstacle_score = obstacle_score * factor
 
     @classmethod
-    def pooled(cls, sums: np.ndarray, obstacles: np.ndarray, top: np.ndarray, factor: int, largest: float,
-               obstacle_score: float) -> "_Grid":
-        """From block sums of fine weights and obstacle counts; ``largest`` is the most a fine voxel weighs."""
-        step = max(largest, 1e-9) * factor * factor / 254.0
-        codes = np.minimum(np.rint(sums / (factor * step)), 254).astype(np.uint8)
-        codes[obstacles >= factor * factor] = 255
-        table = np.arange(256, dtype=float) * step
-        table[255] = -1.0
+    def pooled(cls, sums: np.ndarray, covered: np.ndarray, top: np.ndarray, factor: int, lightest: float,
+               heaviest: float, obstacle_score: float, blocking: bool) -> "_Grid":
+        """From block sums of fine weights and the count of fine columns holding an obstacle
+        (obstacles ignored unless ``blocking``); ``lightest`` and ``heaviest`` are the least and
+        the most a weighted fine voxel weighs."""
+        least, most = lightest / factor, heaviest * factor * factor
+        ratio = (most / least) ** (1.0 / 253.0) if most > least else 2.0
+        weight = sums / factor
+        steps = np.where(weight > 0.5 * least,
+                         1 + np.clip(np.rint(np.log(np.maximum(weight, least) / least) / np.log(ratio)), 0, 253), 0)
+        codes = steps.astype(np.uint8)
+        if blocking:
+            codes[covered >= factor * factor] = 255
+        table = np.concatenate([[0.0], least * ratio ** np.arange(254), [-1.0]])
         return cls(codes, table, top, factor, obstacle_score)
 
 
@@ -235,7 +244,7 @@ class _MapView:
         self._depth_layers = int(planner.geometry.depth // voxel_map.voxel_size) + 1
         self._obstacle_score = float(cfg.obstacle_score)
         self._layers: dict[int, _Layer] = {}
-        self._grids: dict[int, _Grid] = {}
+        self._grids: dict[tuple[int, bool], _Grid] = {}
 
     @functools.cached_property
     def columns(self) -> tuple[np.ndarray, np.ndarray]:
@@ -248,35 +257,38 @@ class _MapView:
             self._layers[factor] = _Layer(self.columns[0], factor, pad)
         return self._layers[factor]
 
-    def grid(self, factor: int) -> _Grid:
-        """The map for tilted beams at ``factor`` × the voxel length (1: the map itself); all
-        factors of the tilted search are built in one pass over the map the first time."""
+    def grid(self, factor: int, blocking: bool = True) -> _Grid:
+        """The map for tilted beams at ``factor`` × the voxel length (1: the map itself; the
+        coarsest also without obstacles); all are built in one pass over the map the first time."""
         if not self._grids:
             self._build_grids(self._planner.tilt_factors(self.map.voxel_size))
-        return self._grids[factor]
+        return self._grids[factor, blocking]
 
     def _build_grids(self, factors: tuple[int, ...]) -> None:
         state, table = self.map.state, self.table
         codes = state + np.uint8(STATE_COUNT) * self.priority
-        air = np.arange(state.shape[2])[None, None, :] > self.top[:, :, None]
-        if air.any():
-            codes[air] = 2 * STATE_COUNT
-        fine_table = np.append(table, 0.0)                    # the air code weighs nothing
-        fine_table[int(voxel_state.OBSTACLE) + STATE_COUNT * np.arange(2)] = -1.0
-        self._grids[1] = _Grid(codes, fine_table, self.top, 1, self._obstacle_score)
+        if self.top.min() < state.shape[2] - 1:
+            codes[np.arange(state.shape[2])[None, None, :] > self.top[:, :, None]] = 2 * STATE_COUNT
+        signed = np.zeros(256)
+        signed[:table.size] = table                           # codes beyond: air, worth nothing
+        signed[int(voxel_state.OBSTACLE) + STATE_COUNT * np.arange(2)] = -1.0
+        self._grids[1, True] = _Grid(codes, signed, self.top, 1, self._obstacle_score)
         if len(factors) == 1:
             return
-        pad_z = -state.shape[2] % 2
-        sums = np.zeros((-(-state.shape[0] // 2), -(-state.shape[1] // 2), (state.shape[2] + pad_z) // 2), np.float32)
-        obstacles = np.zeros_like(sums)
-        _pool_pairs(codes, fine_table, pad_z, sums, obstacles)
-        largest = float(fine_table.max())
-        for factor in (2 ** n for n in range(1, len(factors))):
+        pooled = [tuple(-(-n // factor) for n in state.shape) for factor in sorted(factors[:-1])]
+        sums = np.zeros(pooled[0], np.float32)
+        covered = tuple(np.zeros(shape, np.float32) for shape in pooled)
+        _pool_pairs(codes, np.maximum(signed, 0.0), signed < 0.0, sums, covered)
+        weighted = signed[signed > 0.0]
+        lightest, heaviest = (float(weighted.min()), float(weighted.max())) if weighted.size else (1.0, 1.0)
+        for q, factor in enumerate(sorted(factors[:-1])):
             if factor > 2:
                 for axis in range(3):
-                    sums, obstacles = _halve(sums, axis), _halve(obstacles, axis)
+                    sums = _halve(sums, axis)
             top = _pooled_top(self.top, state.shape[2], factor)
-            self._grids[factor] = _Grid.pooled(sums, obstacles, top, factor, largest, self._obstacle_score)
+            for blocking in (True, False) if factor == factors[0] else (True,):
+                self._grids[factor, blocking] = _Grid.pooled(sums, covered[q], top, factor, lightest, heaviest,
+                                                             self._obstacle_score, blocking)
 
     def march(self, poses: np.ndarray, order: np.ndarray, offsets: np.ndarray, depths: np.ndarray,
               found: np.ndarray) -> tuple[np.ndarray, int]:
@@ -490,10 +502,15 @@ class Planner:
         beams of its image (one per voxel of width, from the columns under its image line, as
         upright) marched through the map, plus the continuity term. On the coarsest grid every
         cell × coarse direction (a pair of yaws × a pair of tilts, at their means) is scored, a
-        direction's beams shared by all cells; the best tilt_keep[i] are split into the cells
-        (and at first the directions) of the next grid and scored there; the survivors at full
-        resolution are scored exactly. Pooling keeps the coarse scores close, not bounding, so
-        this search is checked against the exhaustive one (``multi_resolution`` False).
+        direction's beams shared by all cells, twice: with the pooled obstacles and without. A
+        view past an obstacle's rim into its shadow scores low with them (on the benchmark's
+        first 1 mm decision the best ranked 116 164th of 121 680, and the search kept 0.97 of
+        its score), a view through a thin plate scores high without them (a plate's shadow:
+        0.96); the best tilt_keep[0] of each go on. They are split into the cells (and their
+        member directions) of the next grid and scored there, the best tilt_keep[i] kept, and so
+        on; the survivors at full resolution are scored exactly. Pooling keeps the coarse scores
+        close, not bounding, so this search is checked against the exhaustive one
+        (``multi_resolution`` False).
         """
         voxel_map = view.map
         columns_x, columns_y = self._candidate_columns(voxel_map)
@@ -505,24 +522,25 @@ class Planner:
             *(np.arange(lo[a] // coarsest, hi[a] // coarsest + 1) for a in range(2)), indexing="ij")], axis=1)
         paired = len(factors) > 1
         yaws, tilts = self._angles(paired)
-        grid = view.grid(coarsest)
         templates, starts = self.beam_templates(voxel_map.voxel_size * coarsest, paired)
         lines = self.image_lines(voxel_map.voxel_size * coarsest, yaws)
-        scores = np.empty((len(cells), len(starts) - 1), np.float32)
-        _direction_scores(grid.codes, grid.table, grid.top, templates, starts, tilts.size, lines,
-                          int(np.abs(lines).max()) + 1, cells[:, 0], cells[:, 1], grid.obstacle_score, scores)
         first, last = np.maximum(cells * coarsest, lo), np.minimum(cells * coarsest + coarsest - 1, hi)
-        scores += self._continuity(voxel_map, previous, first[:, 0], last[:, 0],
-                                   first[:, 1], last[:, 1]).astype(np.float32)[:, None]
-        scores = scores.ravel()
-        if len(factors) == 1:                 # the winner rescored in float64
-            cell, direction = np.divmod(np.argmax(scores, keepdims=True), len(starts) - 1)
-            i, j = cells[cell, 0], cells[cell, 1]
-            return float(self._tilted_scores(view, 1, i, j, direction, previous)[0]), int(i[0]), int(j[0]), \
-                int(direction[0])
-        keep = min(self.config.tilt_keep[0], scores.size)
-        top = np.argpartition(-scores, keep - 1)[:keep]
-        cell, pair = np.divmod(top, len(starts) - 1)
+        continuity = self._continuity(voxel_map, previous, first[:, 0], last[:, 0], first[:, 1], last[:, 1])
+        chosen = []
+        for blocking in (True, False) if paired else (True,):
+            grid = view.grid(coarsest, blocking)
+            scores = np.empty((len(cells), len(starts) - 1), np.float32)
+            _direction_scores(grid.codes, grid.table, grid.top, templates, starts, tilts.size, lines,
+                              int(np.abs(lines).max()) + 1, cells[:, 0], cells[:, 1], grid.obstacle_score, scores)
+            scores = (scores + continuity.astype(np.float32)[:, None]).ravel()
+            if not paired:                    # exhaustive: the winner rescored in float64
+                cell, direction = np.divmod(np.argmax(scores, keepdims=True), len(starts) - 1)
+                i, j = cells[cell, 0], cells[cell, 1]
+                return float(self._tilted_scores(view, 1, i, j, direction, previous)[0]), int(i[0]), int(j[0]), \
+                    int(direction[0])
+            keep = min(self.config.tilt_keep[0], scores.size)
+            chosen.append(np.argpartition(-scores, keep - 1)[:keep])
+        cell, pair = np.divmod(np.unique(np.concatenate(chosen)), len(starts) - 1)
         i, j = cells[cell, 0] * coarsest, cells[cell, 1] * coarsest
         # each coarse direction stands for its (up to) 2 × 2 member directions
         yaw, tilt = (2 * a[:, None] + np.array([0, 0, 1, 1, 0, 1, 0, 1]).reshape(2, 4)[n]
@@ -708,19 +726,27 @@ def _line_sums(padded, pad, i, j, yaw_index, lines, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pool_pairs(codes, table, pad_z, sums, obstacles):
-    """Sums over blocks of 2³ voxels of the positive weights ``table[codes]`` and the count of
-    obstacles (negative weights), layers paired from the top (the map lowered by pad_z)."""
+def _pool_pairs(codes, weights, blocking, sums, covered):
+    """Sums over blocks of 2³ voxels of ``weights[codes]``; and for each pooled grid
+    ``covered[q]`` (factor 2^(q+1)) the number of fine columns of each pooled voxel that hold an
+    obstacle (``blocking[code]``). Layers are pooled from the top of the map (the bottom padded)."""
     nx, ny, nz = codes.shape
+    last = np.empty(len(covered), np.int64)
+    pad = 2 * sums.shape[2] - nz
     for ix in range(nx):
         for iy in range(ny):
+            last[:] = -1
             for iz in range(nz):
-                weight = table[codes[ix, iy, iz]]
-                cell = (ix >> 1, iy >> 1, (iz + pad_z) >> 1)
-                if weight > 0.0:
-                    sums[cell] += weight
-                elif weight < 0.0:
-                    obstacles[cell] += 1.0
+                code = codes[ix, iy, iz]
+                sums[ix >> 1, iy >> 1, (iz + pad) >> 1] += weights[code]
+                if blocking[code]:
+                    for q in range(len(covered)):
+                        grid = covered[q]
+                        shift = q + 1
+                        layer = (iz + (grid.shape[2] << shift) - nz) >> shift
+                        if layer != last[q]:          # a column counts once per pooled voxel
+                            grid[ix >> shift, iy >> shift, layer] += 1.0
+                            last[q] = layer
 
 
 @numba.njit(cache=True, nogil=True)

@@ -56,6 +56,10 @@ session:
     position_tolerance: 0.008
     angle_tolerance: 0.14     # rad (8°)
     required_fraction: 0.8
+speed:                       # scanning-speed feedback on /guide/status and in RViz
+  hold: 1.0                  # s a "too fast" warning stays after the last pair of image planes a voxel apart
+  max_interval: 0.5          # s; frames further apart in time are a pause, not a fast sweep
+
 node:
   tf_timeout: 0.3            # s an image waits for its pose (after it came and after its stamp) before it is dropped
   max_tf_gap: 0.5            # s: no pose is interpolated across a longer tracking outage (tf_gap)

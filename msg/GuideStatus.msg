@@ -43,5 +43,6 @@ float64 latency_p99             # s, 99th percentile of the same
 uint32 current_path_id
 float64 current_path_progress   # fraction of the current path's poses reached, in [0, 1]
 string next_action              # the current suggestion in words
+string speed_warning            # while consecutive image planes lie more than a voxel apart: slow down; else empty
 string session_dir              # where the session's state and recording are kept
 string resumed_from             # state file this run continued from; empty for a fresh session

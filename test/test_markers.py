@@ -276,3 +276,12 @@ def test_rotated_anchor_pose_is_a_unit_quaternion():
     pose = make_pose(rot_z(0.7) @ rot_x(-0.4), [0.0, 0.01, -0.1])
     q = markers._mesh("suggested_probe", 0, pose, markers.SUGGESTED_COLOUR, "map", stamp(0.0)).pose.orientation
     assert np.linalg.norm([q.x, q.y, q.z, q.w]) == pytest.approx(1.0)
+
+
+def test_the_speed_warning_shows_under_the_status_while_it_holds():
+    vm = small_map()
+    display = markers.GuideDisplay(FRAMES, config=NO_REFRESH)
+    text = [m.text for m in display.markers(vm, Session(), stamp(1.0), "tilting too fast").markers if m.ns == "status"]
+    assert len(text) == 1 and text[0].splitlines()[-1] == "SLOW DOWN - tilting too fast"
+    calm = [m.text for m in display.markers(vm, Session(), stamp(1.5)).markers if m.ns == "status"]
+    assert "SLOW DOWN" not in calm[0]

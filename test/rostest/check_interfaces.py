@@ -92,11 +92,23 @@ class InterfacesTest(unittest.TestCase):
         refused = analysis.update_configuration({"shadow_level": 0.1})
         self.assertEqual(refused["shadow_level"], 0.25)
 
+        # Scanning-speed feedback: two images 10 mm apart within 0.1 s leave holes in a 5 mm map.
+        self.wait_for(lambda: self.status.speed_warning == "", 5.0, "no speed warning (the jump above is 1 s old)")
+        stamp = rospy.Time.now()
+        self.broadcaster.sendTransform(camera_transform(stamp, x=0.0))
+        self.broadcaster.sendTransform(camera_transform(stamp + rospy.Duration(0.05), x=0.01))
+        rospy.sleep(0.05)
+        self.images.publish(speckle(stamp, 3))
+        self.images.publish(speckle(stamp + rospy.Duration(0.05), 4))
+        self.wait_for(lambda: self.status.speed_warning.startswith("moving too fast: image planes 10.0 mm apart"),
+                      5.0, "the speed warning")
+        self.wait_for(lambda: self.status.speed_warning == "", 5.0, "the warning to end (hold 1 s)")
+
         # Node health on /diagnostics, with the counters of the status.
         def node_health():
             return [{kv.key: kv.value for kv in s.values} for d in self.diagnostics for s in d.status
                     if s.name == "calculation_node: /calculation_node"]
-        self.wait_for(lambda: any(v["images_registered"] == "2" for v in node_health()), 5.0, "/diagnostics")
+        self.wait_for(lambda: any(v["images_registered"] == "4" for v in node_health()), 5.0, "/diagnostics")
         values = node_health()[-1]
         self.assertEqual(values["phase"], self.status.phase)
         self.assertEqual(int(values["dropped_bad_encoding"]), 0)

@@ -39,6 +39,7 @@ from ..io.volume_export import export_guidance_labelmap
 from ..planner import Planner
 from ..probe import ProbeSetup
 from ..registration import Registrar
+from ..scan_speed import ScanSpeedMonitor
 from ..session import GuideSession, Phase
 from ..summary import write_summary
 from ..voxel_map import RoiConfig, VoxelMap
@@ -175,6 +176,7 @@ class CalculationNode:
         self.session = session or GuideSession(self.map, Planner(geometry, planner_config), cfg.session,
                                                clock=rospy.get_time)
         self.display = markers.GuideDisplay(self.frames, geometry)
+        self.speed = ScanSpeedMonitor(geometry, voxel_map.voxel_size, cfg.speed)
 
     def _planner_for(self, roi: RoiConfig):
         """roi_auto: the planner's workspace is the automatic region's footprint."""
@@ -465,6 +467,7 @@ class CalculationNode:
         self.images_registered += 1
         if live:
             self.latencies.append((rospy.Time.now() - stamp).to_sec())
+            self.speed.update(pose, stamp.to_sec())
         t = stamp.to_sec()
         if not self.coverage_log or t - self.coverage_log[-1][0] >= COVERAGE_LOG_PERIOD:
             self.coverage_log.append((t, self.map.coverage()))
@@ -665,6 +668,7 @@ class CalculationNode:
                              latency_p99=float(np.percentile(self.latencies, 99)) if self.latencies else 0.0)
         status.header.stamp = rospy.Time.now()
         status.session_dir, status.resumed_from = self.session_dir, self.resumed_from
+        status.speed_warning = self.speed.warning(rospy.get_time())
         current = self.session.current
         if current is not None:
             status.current_path_id = current.id
@@ -706,7 +710,8 @@ class CalculationNode:
     def _publish_markers(self) -> None:
         if self.marker_pub.get_num_connections() == 0:
             return                      # nobody watches: a headless session spends nothing on the display
-        self.marker_pub.publish(self.display.markers(self.map, self.session, rospy.Time.now()))
+        self.marker_pub.publish(self.display.markers(self.map, self.session, rospy.Time.now(),
+                                                     self.speed.warning(rospy.get_time())))
 
 
 def main() -> None:

@@ -225,7 +225,8 @@ class GuideDisplay:
         self._trace: PathTrace | None = None
         self._trace_start = 0.0
 
-    def markers(self, voxel_map: VoxelMap, session: GuideSession, stamp) -> MarkerArray:
+    def markers(self, voxel_map: VoxelMap, session: GuideSession, stamp, notice: str = "") -> MarkerArray:
+        """The display; ``notice`` (the scanning-speed warning) goes under the status text."""
         frame = self.frames.map
         items = []
         if not self._cleared:
@@ -236,7 +237,7 @@ class GuideDisplay:
         items.append(self._tracked_probe(stamp))
         items += image_plane_markers(self.image, self.frames.image, stamp)
         items += self._path_markers(session, stamp)
-        items.append(self._status(voxel_map, session, stamp))
+        items.append(self._status(voxel_map, session, stamp, notice))
         return MarkerArray(markers=items)
 
     # --- voxels ----------------------------------------------------------------------------------
@@ -349,7 +350,7 @@ class GuideDisplay:
         return items
 
     # --- status -----------------------------------------------------------------------------------
-    def _status(self, voxel_map: VoxelMap, session: GuideSession, stamp) -> Marker:
+    def _status(self, voxel_map: VoxelMap, session: GuideSession, stamp, notice: str = "") -> Marker:
         """Phase, coverage and the next action in words, above the region of interest."""
         path = session.current
         lines = [f"{session.phase.value} | coverage {100.0 * voxel_map.coverage():.1f} %"]
@@ -361,6 +362,8 @@ class GuideDisplay:
             lines.append("scan complete")
         else:
             lines.append("planning the next sweep")
+        if notice:
+            lines.append(f"SLOW DOWN - {notice}")
         low, top = voxel_map.bounds()
         centre = 0.5 * (low + top)
         marker = _marker("status", 0, Marker.TEXT_VIEW_FACING, self.frames.map, stamp, TEXT_COLOUR,

@@ -10,6 +10,7 @@ from ..config import from_mapping
 from ..image_analysis import AnalysisConfig
 from ..planner import PlannerConfig
 from ..probe import ProbeSetup
+from ..scan_speed import SpeedConfig
 from ..session import SessionConfig
 from ..validation import check_range
 from ..voxel_map import RoiConfig
@@ -66,6 +67,7 @@ class CalculationConfig:
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
+    speed: SpeedConfig = field(default_factory=SpeedConfig)
     node: CalculationNodeConfig = field(default_factory=CalculationNodeConfig)
 
 

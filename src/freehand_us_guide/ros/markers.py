@@ -377,7 +377,9 @@ class GuideDisplay:
 _LATIN1_FOR = str.maketrans({"−": "-", "–": "-", "→": "->"})
 
 
-DONE_BUTTON_HEIGHT = 0.06   # m above the path's anchor, clear of the probe mesh
+# m from the path's anchor: beside the suggested probe's handle (the mesh is 0.17 m tall), on the
+# side guide.rviz looks from (−y), so that the probe does not hide it.
+DONE_BUTTON_OFFSET = (0.0, -0.06, 0.05)
 
 
 def done_button(path: ScanPath, frame: str) -> InteractiveMarker:
@@ -386,8 +388,8 @@ def done_button(path: ScanPath, frame: str) -> InteractiveMarker:
     button = InteractiveMarker(name=f"path_{path.id}", description=f"path {path.id} done",
                                scale=0.05)
     button.header.frame_id = frame
-    button.pose = _at(path.anchor[:3, 3] + [0.0, 0.0, DONE_BUTTON_HEIGHT])
-    sphere = Marker(type=Marker.SPHERE, scale=Vector3(0.02, 0.02, 0.02), color=ColorRGBA(0.1, 0.8, 0.2, 0.9))
+    button.pose = _at(path.anchor[:3, 3] + DONE_BUTTON_OFFSET)
+    sphere = Marker(type=Marker.SPHERE, scale=Vector3(0.025, 0.025, 0.025), color=ColorRGBA(0.1, 0.8, 0.2, 0.9))
     button.controls.append(InteractiveMarkerControl(interaction_mode=InteractiveMarkerControl.BUTTON,
                                                     always_visible=True, markers=[sphere],
                                                     name="done"))

@@ -50,7 +50,7 @@ class PlannerConfig:
     initial_overlap: float = 0.1           # fraction of image width shared by initial sweeps
     tilted: bool = True                    # candidates tilted by fan steps up to max_tilt too
     tilt_coarsest: float = 0.01            # m, longest voxel of the tilted search's pooled maps
-    tilt_keep: tuple[int, ...] = (512, 256, 128)   # tilted candidates kept per pooled layer, at most
+    tilt_keep: tuple[int, ...] = (384, 256, 64)    # tilted candidates kept per pooled layer, at most
     priority_margin: float = 0.003         # m: unknown voxels this near a found inclusion are priority
 
     def validate(self) -> None:
@@ -175,7 +175,7 @@ class _Grid:
 
     At factor 1 the code is state + STATE_COUNT · priority, so the grid costs one add and its
     scores are exact. A pooled voxel weighs (sum of its fine weights) / factor, what one fine beam
-    collects crossing it if the weight is spread evenly, in 254 geometric steps (±0.3 %). It is
+    collects crossing it if the weight is spread evenly. It is
     an obstacle when every one of its fine columns holds an obstacle voxel: a sheet stops the
     beams that cross it, a rim lets them pass into the shadow beyond, as the best tilted views
     do. On the coarsest grid, whose voxels are as large as the obstacles (8–10 mm), no rule
@@ -190,20 +190,17 @@ class _Grid:
         self.obstacle_score = obstacle_score * factor
 
     @classmethod
-    def pooled(cls, sums: np.ndarray, covered: np.ndarray, top: np.ndarray, factor: int, lightest: float,
-               heaviest: float, obstacle_score: float, blocking: bool) -> "_Grid":
+    def pooled(cls, sums: np.ndarray, covered: np.ndarray, top: np.ndarray, factor: int, heaviest: float,
+               obstacle_score: float, blocking: bool) -> "_Grid":
         """From block sums of fine weights and the count of fine columns holding an obstacle
-        (obstacles ignored unless ``blocking``); ``lightest`` and ``heaviest`` are the least and
-        the most a weighted fine voxel weighs."""
-        least, most = lightest / factor, heaviest * factor * factor
-        ratio = (most / least) ** (1.0 / 253.0) if most > least else 2.0
-        weight = sums / factor
-        steps = np.where(weight > 0.5 * least,
-                         1 + np.clip(np.rint(np.log(np.maximum(weight, least) / least) / np.log(ratio)), 0, 253), 0)
-        codes = steps.astype(np.uint8)
+        (obstacles ignored unless ``blocking``); ``heaviest`` is the most a fine voxel weighs.
+        Weights go in 254 steps of their square root: a voxel holding one unknown of 512 still
+        weighs (1/64 516 of the most a pooled voxel can)."""
+        most = max(heaviest, 1e-9) * factor * factor
+        codes = np.rint(np.sqrt(sums * np.float32(1.0 / (factor * most))) * np.float32(254.0)).astype(np.uint8)
         if blocking:
             codes[covered >= factor * factor] = 255
-        table = np.concatenate([[0.0], least * ratio ** np.arange(254), [-1.0]])
+        table = np.concatenate([most * (np.arange(255) / 254.0) ** 2, [-1.0]])
         return cls(codes, table, top, factor, obstacle_score)
 
 
@@ -259,44 +256,49 @@ class _MapView:
 
     def grid(self, factor: int, blocking: bool = True) -> _Grid:
         """The map for tilted beams at ``factor`` × the voxel length (1: the map itself; the
-        coarsest also without obstacles); all are built in one pass over the map the first time."""
+        coarsest also without obstacles); the pooled ones are built in one pass the first time."""
+        if factor == 1:
+            return self.fine
         if not self._grids:
             self._build_grids(self._planner.tilt_factors(self.map.voxel_size))
         return self._grids[factor, blocking]
 
-    def _build_grids(self, factors: tuple[int, ...]) -> None:
+    @functools.cached_property
+    def fine(self) -> _Grid:
+        """The map itself as a grid: one add, then one byte per voxel for every march."""
         state, table = self.map.state, self.table
         codes = state + np.uint8(STATE_COUNT) * self.priority
-        if self.top.min() < state.shape[2] - 1:
-            codes[np.arange(state.shape[2])[None, None, :] > self.top[:, :, None]] = 2 * STATE_COUNT
+        if self.top.min() < state.shape[2] - 1:           # air weighs nothing; an obstacle there still blocks
+            air = np.arange(state.shape[2])[None, None, :] > self.top[:, :, None]
+            codes[air & (state != voxel_state.OBSTACLE)] = 2 * STATE_COUNT
         signed = np.zeros(256)
         signed[:table.size] = table                           # codes beyond: air, worth nothing
         signed[int(voxel_state.OBSTACLE) + STATE_COUNT * np.arange(2)] = -1.0
-        self._grids[1, True] = _Grid(codes, signed, self.top, 1, self._obstacle_score)
-        if len(factors) == 1:
-            return
+        return _Grid(codes, signed, self.top, 1, self._obstacle_score)
+
+    def _build_grids(self, factors: tuple[int, ...]) -> None:
+        state, codes, signed = self.map.state, self.fine.codes, self.fine.table
         pooled = [tuple(-(-n // factor) for n in state.shape) for factor in sorted(factors[:-1])]
         sums = np.zeros(pooled[0], np.float32)
         covered = tuple(np.zeros(shape, np.float32) for shape in pooled)
         _pool_pairs(codes, np.maximum(signed, 0.0), signed < 0.0, sums, covered)
-        weighted = signed[signed > 0.0]
-        lightest, heaviest = (float(weighted.min()), float(weighted.max())) if weighted.size else (1.0, 1.0)
+        heaviest = float(signed.max())
         for q, factor in enumerate(sorted(factors[:-1])):
             if factor > 2:
                 for axis in range(3):
                     sums = _halve(sums, axis)
             top = _pooled_top(self.top, state.shape[2], factor)
             for blocking in (True, False) if factor == factors[0] else (True,):
-                self._grids[factor, blocking] = _Grid.pooled(sums, covered[q], top, factor, lightest, heaviest,
+                self._grids[factor, blocking] = _Grid.pooled(sums, covered[q], top, factor, heaviest,
                                                              self._obstacle_score, blocking)
 
     def march(self, poses: np.ndarray, order: np.ndarray, offsets: np.ndarray, depths: np.ndarray,
               found: np.ndarray) -> tuple[np.ndarray, int]:
         """New-voxel gain of each pose, visiting poses in ``order`` and counting each voxel once."""
         seen = self._planner._scratch(self.map.size)
-        return _march_poses(np.ascontiguousarray(poses, dtype=float), order, offsets, depths, self.map.state,
-                            self.priority, self.top, self.table, self.map.origin, 1.0 / self.map.voxel_size,
-                            seen, found)
+        fine = self.fine
+        return _march_poses(np.ascontiguousarray(poses, dtype=float), order, offsets, depths, fine.codes, fine.table,
+                            self.map.origin, 1.0 / self.map.voxel_size, seen, found)
 
 
 class Planner:
@@ -842,11 +844,13 @@ def _column_sweep(visible, origin_x, origin_y, inv_voxel, xy, cos_yaw, sin_yaw, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _march_poses(poses, order, offsets, depths, state, priority, top, table, origin, inv_voxel, seen, found):
+def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel, seen, found):
     """March the image columns of each pose (probe x = lateral, −z = beam) through the map in
-    ``order``; a column stops after its first obstacle voxel (seen, worth nothing). Returns the
+    ``order``; a column stops after its first obstacle voxel (seen, worth nothing). A voxel weighs
+    ``table[codes[voxel]]``, negative for an obstacle (the full-resolution grid of the tilted
+    search: one byte read per sample, where state, priority and skin were three). Returns the
     new weight per pose and how many new voxels were written to ``found`` (when it has room)."""
-    nx, ny, nz = state.shape
+    nx, ny, nz = codes.shape
     gains = np.zeros(poses.shape[0])
     count = 0
     for p in order:
@@ -871,15 +875,15 @@ def _march_poses(poses, order, offsets, depths, state, priority, top, table, ori
                 if flat == last:
                     continue
                 last = flat
-                value = state[ix, iy, iz]
+                weight = table[codes[ix, iy, iz]]
                 if not seen[flat]:
                     seen[flat] = True
                     if count < found.size:
                         found[count] = flat
                         count += 1
-                    if value != _OBSTACLE and iz <= top[ix, iy]:
-                        total += table[value + STATE_COUNT * priority[ix, iy, iz]]
-                if value == _OBSTACLE:
+                    if weight > 0.0:
+                        total += weight
+                if weight < 0.0:
                     break
         gains[p] = total
     return gains, count

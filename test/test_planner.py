@@ -117,7 +117,7 @@ def test_tilted_linear_sweep_keeps_the_tilt_and_a_fan_tilts_on_from_it():
     anchor = Candidate(0.0, 0.03, math.radians(24.0), 0.0, math.radians(-40.0))
     poses, gain = planner.sweep(voxel_map, anchor, PathKind.LINEAR)
     np.testing.assert_allclose([tilt_angle(p) for p in poses], math.radians(-40.0), atol=1e-9)
-    np.testing.assert_allclose(poses[:, :3, :3], np.broadcast_to(poses[0, :3, :3], (len(poses), 3, 3)))  # one orientation
+    np.testing.assert_allclose(poses[:, :3, :3], np.broadcast_to(poses[0, :3, :3], poses[:, :3, :3].shape))  # one yaw
     steps = np.diff(poses[:, :2, 3], axis=0)
     np.testing.assert_allclose(np.hypot(*steps.T), voxel_map.voxel_size)     # a voxel per step, along the elevation
     assert abs(steps @ poses[0, :2, 0]).max() < 1e-12 and gain > 0.0

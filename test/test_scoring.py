@@ -98,4 +98,3 @@ def test_beam_gain_is_ray_gain_of_the_voxels_its_template_crosses():
         obstacle = state[tuple(cells.T)] == voxel_state.OBSTACLE
         expected = ray_gain(weights, obstacle, -100.0) if len(cells) else 0.0
         assert beam_gain(codes, signed, top, template, 0, len(template), ix0, iy0, -100.0) == expected
-

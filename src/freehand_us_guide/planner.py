@@ -549,8 +549,8 @@ class Planner:
                      for n, a in enumerate(np.divmod(pair, tilts.size)))
         real = (yaw < self.yaws.size) & (tilt < tilt_count)
         direction = yaw * tilt_count + tilt
-        i, j, direction = np.broadcast_to(i[:, None], real.shape)[real], np.broadcast_to(j[:, None], real.shape)[real], \
-            direction[real]
+        i, j = (np.broadcast_to(a[:, None], real.shape)[real] for a in (i, j))
+        direction = direction[real]
         for depth, factor in enumerate(factors[1:]):
             if depth:
                 keep = min(self.config.tilt_keep[min(depth, len(self.config.tilt_keep) - 1)], scores.size)

@@ -4,7 +4,10 @@ RoI 120×120×60 mm, workspace 100×100 mm, 6° yaw steps, 15-step sweeps. For e
 the simulated thesis phantom is scanned with ``Planner.initial_scan`` (frames rendered by the
 B-mode simulator, analysed and registered, nothing cached on disk); then a few guided decisions
 are timed, each followed by registering the frames of the suggested path, so later decisions see
-a map that is further along. Reported per voxel length: the median time of one next-path decision
+a map that is further along. This runs twice from the same initial map: with upright candidates
+only (``planner/tilted`` false, the figures without suffix) and with tilted ones and the
+priority map updated before each decision as the session does (``_tilted``; the update is timed
+apart as ``priority_ms``). Reported per voxel length: the median time of one next-path decision
 (candidate search and sweep choice), and at every decision the ratio of the multi-resolution
 pick's score to the best score of an exhaustive full-resolution search over the same candidates
 (same scoring). Registration is timed on already analysed frames (analysis excluded); analysis
@@ -21,11 +24,13 @@ import statistics
 import sys
 import time
 
+import math
+
 import numpy as np
 
 from ..geometry import ImageGeometry
 from ..image_analysis import ImageAnalyzer
-from ..planner import Planner, PlannerConfig
+from ..planner import Planner, PlannerConfig, tilt_angle
 from ..registration import Registrar
 from ..voxel_map import RoiConfig, VoxelMap
 
@@ -59,23 +64,39 @@ class ScanRig:
 def run_voxel_size(voxel_size: float, simulator, geometry: ImageGeometry, decisions: int, repeats: int,
                    exhaustive: bool) -> dict:
     voxel_map = VoxelMap(RoiConfig(voxel_size=voxel_size))
-    planner = Planner(geometry, PlannerConfig())
     analyzer = ImageAnalyzer(geometry)
-    registrar = Registrar(geometry, voxel_map)
-    rig = ScanRig(simulator, analyzer, registrar)
+    planners = {"": Planner(geometry, PlannerConfig(tilted=False)), "_tilted": Planner(geometry, PlannerConfig())}
     # Warm-up (JIT compilation, first-touch allocations) on a scratch map, not timed.
     scratch = VoxelMap(RoiConfig(voxel_size=voxel_size))
-    initial = planner.initial_scan(voxel_map, 0)
+    initial = planners[""].initial_scan(voxel_map, 0)
     Registrar(geometry, scratch).register(analyzer.analyze(simulator.render(initial.poses[0])), initial.poses[0])
-    planner.next_path(scratch, 0, None)
+    for planner in planners.values():
+        planner.next_path(scratch, 0, None)
+        planner.best_candidate(scratch, None, multi_resolution=False)
 
-    analyse_s, register_s, frames = rig.scan(initial.poses)
+    analyse_s, register_s, frames = ScanRig(simulator, analyzer, Registrar(geometry, voxel_map)).scan(initial.poses)
     result = {"voxel_size": voxel_size, "initial_frames": frames,
               "analyze_fps": frames / analyse_s, "register_fps": frames / register_s,
               "coverage_after_initial": voxel_map.coverage(), "counts_after_initial": voxel_map.counts()}
+    for suffix, planner in planners.items():
+        result.update({key + suffix: value for key, value in run_decisions(
+            planner, voxel_map.copy(), simulator, analyzer, geometry, initial, decisions, repeats,
+            exhaustive, priority=bool(suffix)).items()})
+    return result
+
+
+def run_decisions(planner: Planner, voxel_map: VoxelMap, simulator, analyzer: ImageAnalyzer,
+                  geometry: ImageGeometry, initial, decisions: int, repeats: int, exhaustive: bool,
+                  priority: bool) -> dict:
+    """Time ``decisions`` next-path decisions, registering each suggested path before the next."""
+    rig = ScanRig(simulator, analyzer, Registrar(geometry, voxel_map))
     previous = initial.anchor[:2, 3]
-    times, ratios, kinds, gains = [], [], [], []
+    times, priority_times, ratios, kinds, gains, tilts = [], [], [], [], [], []
     for decision in range(decisions):
+        if priority:
+            started = time.perf_counter()
+            voxel_map.update_priority(planner.config.priority_margin)
+            priority_times.append(time.perf_counter() - started)
         elapsed = []
         for _ in range(repeats):
             started = time.perf_counter()
@@ -90,12 +111,14 @@ def run_voxel_size(voxel_size: float, simulator, geometry: ImageGeometry, decisi
             break
         kinds.append(path.kind.name)
         gains.append(round(path.expected_gain, 1))
+        tilts.append(round(math.degrees(tilt_angle(path.anchor)), 1))
         rig.scan(path.poses)
         previous = path.anchor[:2, 3]
-    result.update({"plan_ms": 1000.0 * statistics.median(times), "plan_ms_min": 1000.0 * min(times),
-                   "plan_ms_max": 1000.0 * max(times),
-                   "decisions": len(kinds), "kinds": kinds, "expected_gains": gains,
-                   "coverage_final": voxel_map.coverage()})
+    result = {"plan_ms": 1000.0 * statistics.median(times), "plan_ms_min": 1000.0 * min(times),
+              "plan_ms_max": 1000.0 * max(times), "decisions": len(kinds), "kinds": kinds,
+              "anchor_tilts_deg": tilts, "expected_gains": gains, "coverage_final": voxel_map.coverage()}
+    if priority_times:
+        result["priority_ms"] = 1000.0 * statistics.median(priority_times)
     if ratios:
         result.update({"quality_ratio": min(ratios), "quality_ratios": [round(r, 4) for r in ratios]})
     return result
@@ -115,16 +138,18 @@ def main(argv: list[str]) -> int:
 
     geometry = ImageGeometry()
     simulator = BModeSimulator(load_phantom(args.phantom or default_phantom()), geometry, RendererConfig())
-    summary: dict = {"machine": f"{_cpu_model()}, {_cores()} cores"}
+    summary: dict = {"machine": f"{_cpu_model()}, {_cores()} cores", "load_average_start": round(os.getloadavg()[0], 2)}
     for voxel_size in (float(v) for v in args.voxel_sizes.split(",")):
         result = run_voxel_size(voxel_size, simulator, geometry, args.decisions, args.repeats,
                                 exhaustive=not args.no_exhaustive)
         print(json.dumps(result), flush=True)
         tag = f"{round(voxel_size * 1000)}mm"
-        summary[f"plan_ms_{tag}"] = round(result["plan_ms"], 2)
-        summary[f"plan_ms_min_{tag}"] = round(result["plan_ms_min"], 2)
-        if "quality_ratio" in result:
-            summary[f"quality_ratio_{tag}"] = round(result["quality_ratio"], 4)
+        for suffix in ("", "_tilted"):
+            summary[f"plan_ms_{tag}{suffix}"] = round(result["plan_ms" + suffix], 2)
+            summary[f"plan_ms_min_{tag}{suffix}"] = round(result["plan_ms_min" + suffix], 2)
+            if "quality_ratio" + suffix in result:
+                summary[f"quality_ratio_{tag}{suffix}"] = round(result["quality_ratio" + suffix], 4)
+        summary[f"priority_ms_{tag}"] = round(result["priority_ms_tilted"], 2)
         summary[f"register_fps_{tag}"] = round(result["register_fps"], 1)
         summary[f"analyze_fps_{tag}"] = round(result["analyze_fps"], 1)
     if "register_fps_1mm" in summary:

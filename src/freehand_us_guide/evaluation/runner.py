@@ -24,9 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import yaml
 
-from ..config import from_mapping
 from ..io.map_io import load_map
-from ..planner import PlannerConfig
 from ..probe import ProbeSetup
 from ..voxel_map import RoiConfig
 from . import metrics
@@ -66,11 +64,12 @@ def package_dir() -> pathlib.Path:
 
 def truth_inputs(config: RunnerConfig, voxel_size: float) -> tuple[RoiConfig, ProbeSetup, metrics.AdmissiblePoses]:
     """RoI (at ``voxel_size``), probe and admissible poses exactly as the nodes read them."""
+    from ..ros.params import calculation_config     # the node's own mapping of its parameters
+
     guide = yaml.safe_load(pathlib.Path(config.guide_config).read_text()) or {}
-    roi = from_mapping(RoiConfig, {**guide.get("roi", {}), "voxel_size": voxel_size}, "roi")
-    planner = from_mapping(PlannerConfig, guide.get("planner"), "planner")
+    node = calculation_config({**guide, "roi": {**guide.get("roi", {}), "voxel_size": voxel_size}})
     probe = ProbeSetup.from_mapping(yaml.safe_load(pathlib.Path(config.probe_config).read_text()))
-    return roi, probe, metrics.AdmissiblePoses.from_planner(planner)
+    return node.roi, probe, metrics.AdmissiblePoses.from_planner(node.planner)
 
 
 def ground_truth_for(spec: RunSpec, config: RunnerConfig) -> metrics.GroundTruth:

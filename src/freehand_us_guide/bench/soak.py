@@ -179,18 +179,19 @@ def node_tree(commit: str) -> tuple[pathlib.Path, str]:
     sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", commit], check=True, capture_output=True,
                          text=True).stdout.strip()
     folder = pathlib.Path(tempfile.gettempdir()) / f"bench_soak_tree_{sha[:12]}"
-    if (folder / "complete").exists():
-        return folder / "scripts" / "calculation_node", str(folder / "src")
-    shutil.rmtree(folder, ignore_errors=True)
-    folder.mkdir(parents=True)
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "src/freehand_us_guide",
-                              "scripts/calculation_node", "config"], check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
-    built = pathlib.Path(freehand_us_guide.msg.__file__).resolve().parents[1]
     package = folder / "src" / "freehand_us_guide"
-    for generated in ("msg", "srv"):
-        (package / generated).symlink_to(built / generated)
-    (folder / "complete").touch()
+    if not (folder / "complete").exists():
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir(parents=True)
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "src/freehand_us_guide",
+                                  "scripts/calculation_node", "config"], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+        (folder / "complete").touch()
+    # The generated modules (msg, srv, cfg, ...) of the workspace's build, as the devel space adds them.
+    built = pathlib.Path(freehand_us_guide.msg.__file__).resolve().parents[1]
+    for generated in built.iterdir():
+        if generated.is_dir() and not generated.name.startswith("__") and not (package / generated.name).exists():
+            (package / generated.name).symlink_to(generated)
     return folder / "scripts" / "calculation_node", str(folder / "src")
 
 
@@ -405,8 +406,10 @@ def soak_main(argv: list[str]) -> int:
     parser.add_argument("--confirm-period", type=float, default=30.0,
                         help="s between confirms of the suggested path (0: never; the node then never plans)")
     parser.add_argument("--no-markers", action="store_true", help="no subscriber on /guide/markers")
-    parser.add_argument("--guide-config", type=pathlib.Path, default=CONFIG / "guide.yaml")
-    parser.add_argument("--probe-config", type=pathlib.Path, default=CONFIG / "probe.yaml")
+    parser.add_argument("--guide-config", type=pathlib.Path, default=None,
+                        help="calculation_node parameters (default: config/guide.yaml of the node's tree)")
+    parser.add_argument("--probe-config", type=pathlib.Path, default=None,
+                        help="default: config/probe.yaml of the node's tree")
     parser.add_argument("--phantom", type=pathlib.Path, default=CONFIG / "phantom_thesis.yaml")
     parser.add_argument("--simulation-config", type=pathlib.Path, default=CONFIG / "simulation.yaml")
     parser.add_argument("--param", action="append", default=[], metavar="KEY=YAML",
@@ -437,6 +440,10 @@ def soak_main(argv: list[str]) -> int:
     from ..probe import ProbeSetup
     from ..ros.demo import free_port
 
+    # The node's parameters come from its own tree: a committed node may not know a newer key.
+    node_config = pathlib.Path(node_tree(args.node_commit)[1]).parent / "config" if args.node_commit else CONFIG
+    args.guide_config = args.guide_config or node_config / "guide.yaml"
+    args.probe_config = args.probe_config or node_config / "probe.yaml"
     probe_params, guide_params = load_yaml(str(args.probe_config)), load_yaml(str(args.guide_config))
     setup = ProbeSetup.from_mapping(probe_params)
     roi = guide_params.get("roi", {})
@@ -548,7 +555,8 @@ def _soak(args, seconds: float, warmup: float, loop: Loop, frames: list[np.ndarr
     broadcaster = tf2_ros.TransformBroadcaster()
     images = rospy.Publisher("/us/image", Image, queue_size=30)
     messages = [array_to_image(frame, names.image, rospy.Time(0)) for frame in frames]
-    if not _wait_for(lambda: watch.last is not None and images.get_num_connections() > 0, 120.0):
+    if not _wait_for(lambda: (watch.last is not None and images.get_num_connections() > 0)
+                     or node.poll() is not None, 120.0) or node.poll() is not None:
         return {"node_alive": node.poll() is None, "error": "no /guide/status or no image subscriber in 120 s"}
     _wait_for(lambda: broadcaster.pub_tf.get_num_connections() > 0, 10.0)
     time.sleep(1.0)                                   # the node's tf subscriber has its latched statics

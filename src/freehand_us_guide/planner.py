@@ -174,13 +174,13 @@ class _Grid:
     beam stands for ``factor`` fine ones).
 
     At factor 1 the code is state + STATE_COUNT · priority, so the grid costs one add and its
-    scores are exact. A pooled voxel weighs (sum of its fine weights) / factor, what one fine beam
-    collects crossing it if the weight is spread evenly. It is
-    an obstacle when every one of its fine columns holds an obstacle voxel: a sheet stops the
-    beams that cross it, a rim lets them pass into the shadow beyond, as the best tilted views
-    do. On the coarsest grid, whose voxels are as large as the obstacles (8–10 mm), no rule
-    serves both (see Planner._best_tilted), so it comes twice: with obstacles and without.
-    Layers are pooled from the top of the map down, so the skin layer stays whole.
+    scores are exact. A pooled voxel weighs (sum of its fine weights) / factor, what one fine
+    beam collects crossing it if the weight is spread evenly. It is an obstacle when every one
+    of its fine columns holds an obstacle voxel: a sheet stops the beams that cross it, a rim
+    lets them pass into the shadow beyond, as the best tilted views do. On the coarsest grid,
+    whose voxels are as large as the obstacles (8–10 mm), no rule serves both (see
+    Planner._best_tilted), so it comes twice: with obstacles and without. Layers are pooled
+    from the top of the map down, so the skin layer stays whole.
     """
 
     def __init__(self, codes: np.ndarray, table: np.ndarray, top: np.ndarray, factor: int,
@@ -194,8 +194,8 @@ class _Grid:
                obstacle_score: float, blocking: bool) -> "_Grid":
         """From block sums of fine weights and the count of fine columns holding an obstacle
         (obstacles ignored unless ``blocking``); ``heaviest`` is the most a fine voxel weighs.
-        Weights go in 254 steps of their square root: a voxel holding one unknown of 512 still
-        weighs (1/64 516 of the most a pooled voxel can)."""
+        Weights go in 254 steps of their square root, so that a pooled voxel holding a single
+        unknown voxel of 512 still weighs something (the first step is 1/64 516 of the most)."""
         most = max(heaviest, 1e-9) * factor * factor
         codes = np.rint(np.sqrt(sums * np.float32(1.0 / (factor * most))) * np.float32(254.0)).astype(np.uint8)
         if blocking:

@@ -225,6 +225,7 @@ TARGETS = ["freehand_us_guide.ros.calculation_node:CalculationNode." + name for 
     "freehand_us_guide.voxel_map:VoxelMap.counts", "freehand_us_guide.voxel_map:VoxelMap.coverage"]
 stats = collections.defaultdict(lambda: [0, 0.0, 0.0, 0.0])     # calls, wall s, CPU s, max wall s
 slow = []
+arrivals = []      # s from an image's stamp to its callback here: transport, before the node's queue
 started = time.monotonic()
 def wrap(target):
     module, _, path = target.partition(":")
@@ -236,6 +237,8 @@ def wrap(target):
     label = owner_name + "." + name
     @functools.wraps(original)
     def timed(*args, **kwargs):
+        if name == "_on_image" and len(arrivals) < 10 ** 6:
+            arrivals.append(time.time() - args[1].header.stamp.to_sec())
         wall, cpu = time.perf_counter(), time.thread_time()
         try:
             return original(*args, **kwargs)
@@ -263,8 +266,13 @@ def dump():
     figures = {label: {"calls": c, "wall_ms_mean": round(1e3 * w / c, 3), "cpu_ms_mean": round(1e3 * u / c, 3),
                        "wall_ms_max": round(1e3 * m, 1), "wall_s": round(w, 2), "cpu_s": round(u, 2)}
                for label, (c, w, u, m) in sorted(stats.items()) if c}
+    ordered = sorted(arrivals)
+    def at(q):
+        return round(1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))], 2) if ordered else None
+    transport = {"median_ms": at(0.5), "p99_ms": at(0.99), "max_ms": at(1.0),
+                 "over_50ms": sum(1 for a in arrivals if a > 0.05), "images": len(arrivals)}
     with open(out, "w") as f:
-        json.dump({"figures": figures, "slow_calls": len(slow),
+        json.dump({"figures": figures, "image_arrival_delay": transport, "slow_calls": len(slow),
                    "slowest": sorted(slow, key=lambda s: -s[2])[:25], "slow": slow[:400]}, f)
 atexit.register(dump)
 runpy.run_path(script, run_name="__main__")

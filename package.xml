@@ -45,6 +45,7 @@
   <build_depend>diagnostic_msgs</build_depend>  <!-- scan_plane_estimator_node publishes /diagnostics -->
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>roslaunch</exec_depend>
+  <exec_depend>rosbash</exec_depend>  <!-- bench soak starts the nodes with rosrun -->
   <exec_depend>catkin</exec_depend>
   <exec_depend>rviz</exec_depend>
   <exec_depend>python3-rospkg</exec_depend>

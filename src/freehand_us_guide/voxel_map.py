@@ -122,8 +122,8 @@ class VoxelMap:
 
     def counts(self) -> dict[str, int]:
         """Voxels per state name, plus the blurred and the weak ones."""
-        histogram = np.bincount(self.state.ravel(), minlength=len(voxel_state.NAMES))
-        counts = {name: int(histogram[value]) for value, name in voxel_state.NAMES.items()}
+        # One comparison a state: np.bincount would widen the grid to int64 (55 MB at 0.5 mm; bench soak).
+        counts = {name: int(np.count_nonzero(self.state == value)) for value, name in voxel_state.NAMES.items()}
         counts["blurred"] = int(np.count_nonzero(self.blurred))
         counts["weak"] = int(np.count_nonzero(self.weak))
         return counts

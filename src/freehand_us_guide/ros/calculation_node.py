@@ -373,6 +373,9 @@ class CalculationNode:
         while not rospy.is_shutdown():
             worked = self._process_image()
             now = time.monotonic()
+            # Images waiting go before the display (up to a second late): status and markers cost
+            # as much as several registrations (bench soak --node-timing).
+            behind = worked and bool(self.images)
             if now >= next_save:
                 self._save_state()
                 next_save = now + self.config.node.save_period
@@ -384,10 +387,10 @@ class CalculationNode:
             if now >= next_diagnostics:
                 self._publish_diagnostics()
                 next_diagnostics = now + DIAGNOSTICS_PERIOD
-            if now >= next_status:
+            if now >= next_status and (not behind or now >= next_status + 1.0):
                 self._publish_status()
                 next_status = now + 1.0 / self.config.node.status_rate
-            if now >= next_markers:
+            if now >= next_markers and (not behind or now >= next_markers + 1.0):
                 self._publish_markers()
                 next_markers = now + 1.0 / self.config.node.marker_rate
             if self.config.node.map_period and now >= next_map:
@@ -655,7 +658,7 @@ class CalculationNode:
     # --- output --------------------------------------------------------------------------------
     def _publish_status(self) -> None:
         counts = self.map.counts()
-        status = GuideStatus(phase=self.session.phase.value, coverage=self.map.coverage(),
+        status = GuideStatus(phase=self.session.phase.value, coverage=1.0 - counts["unknown"] / self.map.size,
                              voxels_unknown=counts["unknown"], voxels_background=counts["background"],
                              voxels_inclusion=counts["inclusion"], voxels_obstacle=counts["obstacle"],
                              voxels_blurred=counts["blurred"], voxels_weak=counts["weak"],

@@ -54,6 +54,8 @@ from .tracking import TrackedTransforms
 DROP_REASONS = tuple(value for name, value in vars(GuideStatus).items() if name.isupper() and value == name.lower())
 TF_CACHE = 120.0          # s of transforms kept: images may queue behind a plan
 RECOVERY_CACHE = 24 * 3600.0  # s of recorded transforms a recovery may span
+RECOVERY_WAIT = 2.0       # s a recovery waits for the first live image
+RECOVERY_SETTLE = 0.5     # s more, for the recorder to write what came before it
 LATENCY_WINDOW = 1000     # registrations the status's latency figures are taken over
 COVERAGE_LOG_PERIOD = 0.1  # s of image time between coverage log entries (a long session's log stays small)
 DIAGNOSTICS_PERIOD = 1.0  # s between /diagnostics messages
@@ -218,6 +220,12 @@ class CalculationNode:
         """Register the images that came while the node was down (and after its last saved state)
         from the session's recording, in order, before the live ones: nothing acquired is lost."""
         since = self.last_stamp
+        # The images stamped before the first live one are all in the recording once the recorder
+        # has written them: wait for the first live image (or 2 s without one), then a little.
+        deadline = time.monotonic() + RECOVERY_WAIT
+        while self.first_live_stamp is None and time.monotonic() < deadline and not rospy.is_shutdown():
+            time.sleep(0.02)
+        time.sleep(RECOVERY_SETTLE)
         tracking = TrackedTransforms(RECOVERY_CACHE, self.config.node.max_future, self.config.node.max_tf_gap,
                                      chain=self._chain())
         recovered = []

@@ -36,7 +36,10 @@ def main() -> None:
         rospy.logfatal(f"session_recorder: parameter '~split_duration' = {split!r} must be 1 … 3600 s")
         raise SystemExit(2)
     os.makedirs(folder, exist_ok=True)
-    command = ["rosbag", "record", "--split", f"--duration={int(split)}", "-o", os.path.join(folder, "inputs"),
+    # Chunks of 64 KB close after every image: a reader of the open part (a restarted
+    # calculation_node) then misses at most the message being written, not a 768 KB chunk.
+    command = ["rosbag", "record", "--split", f"--duration={int(split)}", "--chunksize=64",
+               "-o", os.path.join(folder, "inputs"),
                f"__name:={rospy.get_name().rsplit('/', 1)[-1]}_rosbag", f"__ns:={rospy.get_namespace()}", *topics]
     recorder = subprocess.Popen(command, preexec_fn=_die_with_parent)
     rospy.loginfo(f"session_recorder: recording {' '.join(topics)} into {folder}")

@@ -101,7 +101,7 @@ def test_a_tilted_candidate_looks_under_the_plate_that_upright_beams_cannot_pass
     best = planner.best_candidate(voxel_map)
     assert upright.score == 0.0                                   # nothing an upright image can reach
     assert abs(math.degrees(best.tilt)) >= 20.0 and best.score > 400.0
-    seen = [under.reshape(-1)[planner.visible_voxels(voxel_map, planner.surface_pose(
+    seen = [under.reshape(-1)[planner.visible_indices(voxel_map, planner.surface_pose(
         c.x, c.y, c.yaw, voxel_map, c.tilt))].sum() for c in (upright, best)]
     assert seen[0] == 0 and seen[1] > 400                         # of the 7 200 under the plate
     # beside the plate (|y| > 16 mm), leaning towards it
@@ -257,12 +257,12 @@ def reference_visible(planner, voxel_map, pose):
 
 
 @pytest.mark.parametrize("tilt", [0.0, 25.0, -50.0])
-def test_visible_voxels_stop_after_the_first_obstacle(tilt):
+def test_the_visible_indices_stop_after_the_first_obstacle(tilt):
     voxel_map = random_map(5, voxel_size=0.002)
     voxel_map.state[25:35, 20:40, 20] = voxel_state.OBSTACLE
     planner = Planner(GEOMETRY)
     pose = planner.surface_pose(0.0, 0.0, math.radians(30.0), voxel_map, math.radians(tilt))
-    visible = planner.visible_voxels(voxel_map, pose)
+    visible = planner.visible_indices(voxel_map, pose)
     np.testing.assert_array_equal(visible, reference_visible(planner, voxel_map, pose))
     if tilt == 0.0:
         ijk = np.stack(np.unravel_index(visible, voxel_map.shape), axis=1)
@@ -342,9 +342,9 @@ def test_layer_factors_must_nest():
     PlannerConfig(layers=(6, 3, 1), keep=(8, 8)).validate()
 
 
-def test_visible_voxels_of_a_path_are_the_union_of_its_poses():
+def test_the_visible_indices_of_a_path_are_the_union_of_its_poses():
     voxel_map = random_map(7, voxel_size=0.002)
     planner = Planner(GEOMETRY)
     poses = np.array([planner.surface_pose(0.004 * s, 0.0, 0.3, voxel_map, math.radians(10 * s)) for s in range(-3, 4)])
-    union = np.unique(np.concatenate([planner.visible_voxels(voxel_map, p) for p in poses]))
-    np.testing.assert_array_equal(planner.visible_voxels(voxel_map, poses), union)
+    union = np.unique(np.concatenate([planner.visible_indices(voxel_map, p) for p in poses]))
+    np.testing.assert_array_equal(planner.visible_indices(voxel_map, poses), union)

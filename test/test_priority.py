@@ -68,7 +68,7 @@ def test_the_planner_goes_under_the_obstacle_once_the_priority_map_is_updated():
     assert after.anchor[0, 3] < -0.02                                     # under the bar
     shadow = np.zeros(voxel_map.shape, dtype=bool)
     shadow[8:10, 20:40, 5:20] = True
-    seen = shadow.reshape(-1)[planner.visible_voxels(voxel_map, after.poses)].sum()
+    seen = shadow.reshape(-1)[planner.visible_indices(voxel_map, after.poses)].sum()
     assert seen > 0.5 * shadow.sum()
 
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .validation import check_range
+
 # Fixed rotation probe → us_image: image x = probe x, image y = −probe z, image z = probe y.
 PROBE_TO_IMAGE_ROTATION = np.array([[1.0, 0.0, 0.0],
                                     [0.0, 0.0, 1.0],
@@ -156,3 +158,22 @@ class ImageGeometry:
         step_v = -self.spacing_v * rotation[:, 2]
         first_column = image_pose[:3, 3] - (self.columns - 1) / 2.0 * step_u
         return first_column, step_u, step_v
+
+
+@dataclass(frozen=True)
+class RigidTransform:
+    """A pose given as parameters: translation (m) and roll, pitch, yaw (rad), R = Rz·Ry·Rx."""
+
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def check(self, name: str, max_translation: float) -> None:
+        """Ranges, named as the parameter ``name`` the pose was read from."""
+        for axis, value in zip("xyz", self.translation):
+            check_range(f"{name}/translation/{axis}", value, -max_translation, max_translation)
+        for axis, value in zip(("roll", "pitch", "yaw"), self.rpy):
+            check_range(f"{name}/rpy/{axis}", value, -np.pi, np.pi)
+
+    def matrix(self) -> np.ndarray:
+        roll, pitch, yaw = self.rpy
+        return make_pose(rot_z(yaw) @ rot_y(pitch) @ rot_x(roll), self.translation)

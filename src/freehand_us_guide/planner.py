@@ -610,7 +610,7 @@ class Planner:
         half_voxel = 0.5 * voxel_map.voxel_size
         return self._offsets(half_voxel), np.arange(0.0, self.geometry.depth, half_voxel)
 
-    def visible_voxels(self, voxel_map: VoxelMap, probe_poses: np.ndarray) -> np.ndarray:
+    def visible_indices(self, voxel_map: VoxelMap, probe_poses: np.ndarray) -> np.ndarray:
         """Sorted flat indices of the voxels that images at these poses (one 4×4 pose or a stack)
         would observe, up to obstacles; one march with a shared scratch, no duplicates."""
         poses = np.asarray(probe_poses, dtype=float).reshape(-1, 4, 4)

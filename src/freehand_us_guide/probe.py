@@ -7,7 +7,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .config import from_mapping
-from .geometry import ImageGeometry, make_pose, rot_x, rot_y, rot_z
+from .geometry import ImageGeometry, RigidTransform
 from .validation import check_range
 
 
@@ -20,21 +20,14 @@ class Frames:
 
 
 @dataclass(frozen=True)
-class Mount:
+class Mount(RigidTransform):
     """camera_link → probe (thesis eq. 4.1: Rz(−90°); §5.1.3: offset in metres)."""
 
     translation: tuple[float, float, float] = (-0.0398, -0.0175, -0.1065)
     rpy: tuple[float, float, float] = (0.0, 0.0, -np.pi / 2)
 
     def validate(self) -> None:
-        for axis, value in zip("xyz", self.translation):
-            check_range(f"probe/camera_to_probe/translation/{axis}", value, -1.0, 1.0)
-        for axis, value in zip(("roll", "pitch", "yaw"), self.rpy):
-            check_range(f"probe/camera_to_probe/rpy/{axis}", value, -np.pi, np.pi)
-
-    def matrix(self) -> np.ndarray:
-        roll, pitch, yaw = self.rpy
-        return make_pose(rot_z(yaw) @ rot_y(pitch) @ rot_x(roll), self.translation)
+        self.check("probe/camera_to_probe", 1.0)
 
 
 def validate_image(image: ImageGeometry) -> None:

@@ -146,7 +146,7 @@ class GuideSession:
         return None
 
     def _count_attempts(self, path: ScanPath) -> None:
-        predicted = self.planner.visible_voxels(self.map, path.poses)
+        predicted = self.planner.visible_indices(self.map, path.poses)
         missed = predicted[self.map.state.reshape(-1)[predicted] == voxel_state.UNKNOWN]
         attempts = self.attempts.reshape(-1)
         attempts[missed] = np.minimum(attempts[missed] + 1, 255)

@@ -19,31 +19,19 @@ from dataclasses import dataclass
 import numpy as np
 import rospy
 
-from ..geometry import ImageGeometry, invert_pose, make_pose, rot_x, rot_y, rot_z
+from ..geometry import ImageGeometry, RigidTransform, invert_pose, make_pose, rot_x
 from ..io.tracked_frames import geometry_params
 from ..probe import ProbeSetup, validate_image
-from ..validation import check_range
 from .conversions import matrix_to_transform
 from .params import read_probe_setup
 
 
 @dataclass(frozen=True)
-class ReferenceToMap:
+class ReferenceToMap(RigidTransform):
     """``reference_to_map``: map ← the source's reference frame (REP-103: make map z up)."""
 
-    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)   # m
-    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)           # rad: roll, pitch, yaw
-
-    def check(self, name: str) -> None:
-        """Ranges, named as the parameter ``name`` the pose was read from."""
-        for axis, value in zip("xyz", self.translation):
-            check_range(f"{name}/translation/{axis}", value, -100.0, 100.0)
-        for axis, value in zip(("roll", "pitch", "yaw"), self.rpy):
-            check_range(f"{name}/rpy/{axis}", value, -np.pi, np.pi)
-
-    def matrix(self) -> np.ndarray:
-        roll, pitch, yaw = self.rpy
-        return make_pose(rot_z(yaw) @ rot_y(pitch) @ rot_x(roll), self.translation)
+    def check(self, name: str, max_translation: float = 100.0) -> None:
+        super().check(name, max_translation)
 
 
 def fatal(message: str) -> None:

@@ -42,6 +42,10 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   max_tilt: 1.0471975511965976    # 60°
   min_gain: 10.0
   initial_overlap: 0.1
+  tilted: true               # candidates tilted about the contact line too, by fan steps up to max_tilt (docs/planner.md)
+  tilt_coarsest: 0.01        # m, coarsest pooled map of the tilted search
+  tilt_keep: [384, 256, 64]  # tilted candidates kept per pooled layer
+  priority_margin: 0.003     # m: unknown voxels this near a found inclusion are priority (with those under obstacles)
 session:
   coverage_threshold: 1.0   # 1.0: guide until no sweep reveals planner/min_gain voxels (thesis: 0.96)
   strategy: guided           # guided | single_resolution | raster | random | initial_only (baselines)

@@ -643,6 +643,8 @@ class CalculationNode:
     def _finish(self) -> None:
         self.done_button.clear()
         self.done_button.applyChanges()
+        # The log is thinned to COVERAGE_LOG_PERIOD: its last entry must be the map summary.json describes.
+        self.coverage_log.append((self.last_stamp.to_sec(), self.map.coverage()))
         counts = self.map.counts()
         rospy.loginfo(f"session DONE: coverage {100 * self.map.coverage():.1f} %, {counts['blurred']} blurred "
                       f"and {counts['weak']} weak voxels")

@@ -154,7 +154,8 @@ def scan_path_to_path(path: ScanPath, frame_id: str, stamp) -> Path:
 
 MAX_PATH_POSES = 10_000     # a 0.5 mm INITIAL scan of the default region has 720; following 10,000 takes ≈ 1 s
 MAX_PATH_DISTANCE = 1000.0  # m from the map origin, as far as the B-mode simulator renders
-PATH_QUATERNION_TOLERANCE = 1e-3   # |‖q‖ − 1|, as the calculation node takes a tracker's transforms
+# |‖q‖ − 1| accepted in a pose or transform: tf2 refuses 1e-5 on the squared norm; a float32 tracker is within 1e-7.
+QUATERNION_TOLERANCE = 1e-3
 
 
 def _checked_pose(pose: Pose, what: str) -> np.ndarray:
@@ -163,7 +164,7 @@ def _checked_pose(pose: Pose, what: str) -> np.ndarray:
     if not np.all(np.isfinite(values)):
         raise InvalidInput("bad_pose", f"{what} has NaN or Inf")
     norm = float(np.linalg.norm(values[3:]))
-    if abs(norm - 1.0) > PATH_QUATERNION_TOLERANCE:
+    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
         raise InvalidInput("bad_pose", f"{what}: quaternion norm {norm:.6g}, not 1")
     if float(np.linalg.norm(values[:3])) > MAX_PATH_DISTANCE:
         raise InvalidInput("bad_pose", f"{what} is more than {MAX_PATH_DISTANCE:.0f} m from the map origin")

@@ -17,10 +17,8 @@ from geometry_msgs.msg import TransformStamped
 
 from freehand_us_guide.msg import GuideStatus
 
-from .conversions import InvalidInput, transform_to_matrix
+from .conversions import QUATERNION_TOLERANCE, InvalidInput, transform_to_matrix
 
-# tf2 refuses a quaternion whose squared norm is 1e-5 off; a float32 tracker is within 1e-7.
-QUATERNION_TOLERANCE = 1e-3
 MAX_FRAMES = 1000        # tracked frames kept; a stream of new frame names must not grow without end
 
 

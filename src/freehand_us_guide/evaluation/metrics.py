@@ -23,92 +23,14 @@ import numba
 import numpy as np
 
 from .. import voxel_state
-from ..geometry import ImageGeometry, rot_x, rot_z
-from ..planner import PlannerConfig
+from ..geometry import ImageGeometry
+from .. import reach
+from ..reach import AdmissiblePoses
 from ..simulation.phantom import Phantom
 from ..voxel_map import RoiConfig, VoxelMap
 
 # Bump when the reachable-set computation changes, so stale cache files are not reused.
 CACHE_VERSION = 1
-
-
-@dataclass(frozen=True)
-class AdmissiblePoses:
-    """The probe poses a strategy may ask for: the planner's candidate space."""
-
-    workspace_center: tuple = (0.0, 0.0)   # m
-    workspace_size: float = 0.1            # m, side of the square the face centre stays in
-    yaws: tuple = ()                       # rad, in-plane rotations about map z
-    tilts: tuple = (0.0,)                  # rad, about the probe's contact line (its x axis)
-
-    @classmethod
-    def from_planner(cls, config: PlannerConfig) -> "AdmissiblePoses":
-        """Yaws as ``Planner.yaws``; tilts as the steps of a fan sweep (``Planner.sweep``)."""
-        yaws = np.arange(0.0, math.pi - 1e-9, config.yaw_step)
-        steps = np.arange(-config.sweep_steps, config.sweep_steps + 1) * config.fan_step
-        tilts = steps[np.abs(steps) <= config.max_tilt + 1e-9]
-        return cls(tuple(map(float, config.workspace_center)), float(config.workspace_size),
-                   tuple(map(float, yaws)), tuple(map(float, tilts)))
-
-    def validate(self) -> None:
-        if self.workspace_size <= 0.0:
-            raise ValueError(f"workspace_size={self.workspace_size} must be > 0 m")
-        if not self.yaws or not self.tilts:
-            raise ValueError("yaws and tilts need at least one angle each")
-        if max(abs(t) for t in self.tilts) >= math.pi / 2:
-            raise ValueError("tilts must stay within (−π/2, π/2) rad: a probe tilted further leaves the skin")
-
-
-def _chords(poses: AdmissiblePoses, yaw: float, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For face centres c = centre + a·(cos, sin) + h·(−sin, cos) (h = ``offsets``), the range
-    [lo, hi] of a that keeps c inside the workspace square (lo > hi: none)."""
-    half = poses.workspace_size / 2.0
-    lo = np.full(offsets.shape, -np.inf)
-    hi = np.full(offsets.shape, np.inf)
-    # x − cx = a·cos − h·sin, y − cy = a·sin + h·cos; each must stay within ±half.
-    for along, across in ((math.cos(yaw), -math.sin(yaw)), (math.sin(yaw), math.cos(yaw))):
-        if abs(along) < 1e-12:
-            outside = np.abs(offsets * across) > half + 1e-12
-            lo[outside], hi[outside] = np.inf, -np.inf
-            continue
-        ends = np.stack([(-half - offsets * across) / along, (half - offsets * across) / along])
-        lo = np.maximum(lo, ends.min(axis=0))
-        hi = np.minimum(hi, ends.max(axis=0))
-    return lo, hi
-
-
-@numba.njit(cache=True, nogil=True)
-def _mark_planes(obstacle, grid_origin, inv_cell, base, along, beam, offsets, lo, hi, step, samples,
-                 map_origin, inv_voxel, seen):
-    """Mark every voxel a beam of the image planes reaches. Plane k holds the elements
-    base + offsets[k]·across + s·along for s in [lo[k], hi[k]] (every ``step``); each beam takes
-    ``samples`` samples ``step`` apart along ``beam`` and stops after its first obstacle sample."""
-    gx, gy, gz = obstacle.shape
-    nx, ny, nz = seen.shape
-    bottom = map_origin[2]
-    for k in range(offsets.size):
-        count = int(math.floor((hi[k] - lo[k]) / step + 1e-9)) + 1
-        for e in range(count):
-            s = lo[k] + e * step
-            px = base[k, 0] + s * along[0]
-            py = base[k, 1] + s * along[1]
-            pz = base[k, 2] + s * along[2]
-            for r in range(samples):
-                x = px + r * step * beam[0]
-                y = py + r * step * beam[1]
-                z = pz + r * step * beam[2]
-                if z < bottom:
-                    break                      # beams only go down: nothing more in the map
-                cx = min(max(int(math.floor((x - grid_origin[0]) * inv_cell)), 0), gx - 1)
-                cy = min(max(int(math.floor((y - grid_origin[1]) * inv_cell)), 0), gy - 1)
-                cz = min(max(int(math.floor((z - grid_origin[2]) * inv_cell)), 0), gz - 1)
-                ix = int(math.floor((x - map_origin[0]) * inv_voxel))
-                iy = int(math.floor((y - map_origin[1]) * inv_voxel))
-                iz = int(math.floor((z - map_origin[2]) * inv_voxel))
-                if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz:
-                    seen[ix, iy, iz] = True
-                if obstacle[cx, cy, cz]:
-                    break
 
 
 def obstacle_grid(phantom: Phantom, cell: float) -> tuple[np.ndarray, np.ndarray]:
@@ -120,37 +42,11 @@ def obstacle_grid(phantom: Phantom, cell: float) -> tuple[np.ndarray, np.ndarray
 
 def reachable_voxels(phantom: Phantom, voxel_map: VoxelMap, geometry: ImageGeometry, poses: AdmissiblePoses,
                      obstacle_cell: float = 2.5e-4) -> np.ndarray:
-    """Voxels of the map seen from at least one admissible pose (bool, map shape).
-
-    Linear probes only (every beam runs straight down the probe). For each yaw and tilt the image
-    planes of all face centres in the workspace are swept half a voxel apart across the elevation;
-    the planes of centres along one line of the image form one long plane, sampled half a voxel
-    apart along it and along the beams, as ``visible_mask`` samples a single image. Obstacle
-    material is looked up on the phantom's region grid of ``obstacle_cell`` (the renderer's).
-    """
-    if geometry.kind != "linear":
-        raise ValueError(f"reachable_voxels: image kind {geometry.kind!r} is not supported (linear only)")
-    poses.validate()
+    """Voxels of the map seen from at least one admissible pose (bool, map shape), the phantom's
+    obstacle material looked up on its region grid of ``obstacle_cell`` (the renderer's)."""
     obstacle, grid_origin = obstacle_grid(phantom, obstacle_cell)
-    step = voxel_map.voxel_size / 2.0
-    samples = int(math.floor(geometry.depth / step + 1e-9)) + 1
-    half_width = geometry.width / 2.0
-    seen = np.zeros(voxel_map.shape, dtype=np.bool_)
-    centre = np.array([poses.workspace_center[0], poses.workspace_center[1], phantom.surface_z])
-    for yaw in poses.yaws:
-        along = rot_z(yaw)[:, 0]
-        across = rot_z(yaw)[:, 1]
-        reach = poses.workspace_size / 2.0 * (abs(math.sin(yaw)) + abs(math.cos(yaw)))
-        offsets = np.arange(-reach, reach + 1e-12, step)
-        lo, hi = _chords(poses, yaw, offsets)
-        keep = lo <= hi
-        offsets, lo, hi = offsets[keep], lo[keep] - half_width, hi[keep] + half_width
-        base = np.ascontiguousarray(centre + offsets[:, None] * across)
-        for tilt in poses.tilts:
-            beam = (rot_z(yaw) @ rot_x(tilt))[:, 2] * -1.0
-            _mark_planes(obstacle, grid_origin, 1.0 / obstacle_cell, base, along, beam, offsets, lo, hi, step,
-                         samples, voxel_map.origin, 1.0 / voxel_map.voxel_size, seen)
-    return seen
+    return reach.seen_from_admissible(obstacle, grid_origin, obstacle_cell, voxel_map, geometry, poses,
+                                      phantom.surface_z)
 
 
 def under_obstacles(states: np.ndarray) -> np.ndarray:

@@ -62,14 +62,14 @@ def package_dir() -> pathlib.Path:
     return pathlib.Path(rospkg.RosPack().get_path("freehand_us_guide"))
 
 
-def truth_inputs(config: RunnerConfig, voxel_size: float) -> tuple[RoiConfig, ProbeSetup, metrics.AdmissiblePoses]:
+def truth_inputs(config: RunnerConfig, voxel_size: float) -> tuple[RoiConfig, ProbeSetup, reach.AdmissiblePoses]:
     """RoI (at ``voxel_size``), probe and admissible poses exactly as the nodes read them."""
     from ..ros.params import calculation_config     # the node's own mapping of its parameters
 
     guide = yaml.safe_load(pathlib.Path(config.guide_config).read_text()) or {}
     node = calculation_config({**guide, "roi": {**guide.get("roi", {}), "voxel_size": voxel_size}})
     probe = ProbeSetup.from_mapping(yaml.safe_load(pathlib.Path(config.probe_config).read_text()))
-    return node.roi, probe, metrics.AdmissiblePoses.from_planner(node.planner)
+    return node.roi, probe, reach.AdmissiblePoses.from_planner(node.planner)
 
 
 def ground_truth_for(spec: RunSpec, config: RunnerConfig) -> metrics.GroundTruth:

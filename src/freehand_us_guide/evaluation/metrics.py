@@ -13,13 +13,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import pathlib
 from dataclasses import dataclass
 from typing import Sequence
 
-import numba
 import numpy as np
 
 from .. import voxel_state

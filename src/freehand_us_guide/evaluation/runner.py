@@ -27,6 +27,7 @@ import yaml
 from ..io.map_io import load_map
 from ..probe import ProbeSetup
 from ..voxel_map import RoiConfig
+from .. import reach
 from . import metrics
 
 OPERATOR_START = np.array([0.0, 0.0, -0.10])   # operator_node's default ~start_position, m

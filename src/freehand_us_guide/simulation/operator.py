@@ -10,7 +10,8 @@ import numpy as np
 from scipy.signal import lfilter
 
 from ..geometry import matrix_from_quaternion, quaternion_from_matrix
-from ..scan_path import ScanPath, rotation_angle
+from ..operator_time import move_durations
+from ..scan_path import ScanPath
 
 # Time step of the noise processes; poses between steps are interpolated.
 _NOISE_STEP = 0.01  # s
@@ -188,8 +189,11 @@ class SimulatedOperator:
         self._lifts = np.array([f[3] for f in frames])
 
     def _duration(self, p0, q0, p1, q1, speed: float) -> float:
-        angle = float(rotation_angle(matrix_from_quaternion(q0), matrix_from_quaternion(q1)))
-        return max(float(np.linalg.norm(np.asarray(p1) - p0)) / speed, angle / self.config.angular_speed)
+        """The operator-time model's move (``operator_time.move_durations``), the plan's key frames."""
+        ends = np.zeros((2, 4, 4))
+        for end, (position, quaternion) in zip(ends, ((p0, q0), (p1, q1))):
+            end[:3, :3], end[:3, 3] = matrix_from_quaternion(quaternion), position
+        return float(move_durations(ends[0], ends[1], speed, self.config.angular_speed))
 
     def _planned(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
         """Where the hand means to be at ``t``: position, quaternion and lift, interpolated

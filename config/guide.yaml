@@ -47,7 +47,10 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   tilt_keep: [384, 256, 64]  # tilted candidates kept per pooled layer
   priority_margin: 0.003     # m: unknown voxels this near a found inclusion are priority (with those under obstacles)
 session:
-  coverage_threshold: 1.0   # 1.0: guide until no sweep reveals planner/min_gain voxels (thesis: 0.96)
+  target_coverage: 1.0       # known share of the achievable voxels that ends guidance (1.0: until no sweep
+                             # reveals planner/min_gain voxels or min_gain_rate ends it; the thesis: 0.96 of the RoI)
+  min_gain_rate: 0.0         # 1/s: end guidance when the best path adds less of the RoI per second of operator time
+  achievable_cell: 0.004     # m, block length of the estimate of what is still achievable (status remaining_coverage)
   strategy: guided           # guided | single_resolution | raster | random | initial_only (baselines)
   seed: 0                    # random baseline only
   max_paths: 40
@@ -60,6 +63,11 @@ session:
     position_tolerance: 0.008
     angle_tolerance: 0.14     # rad (8°)
     required_fraction: 0.8
+operator_time:               # the operator guidance plans for: a path's expected duration (docs/planner.md)
+  speed: 0.008               # m/s along a path (the product's simulated operator)
+  angular_speed: 0.35        # rad/s, fans and rotations
+  transit_speed: 0.016       # m/s from one path to the next
+  reaction_time: 0.5         # s from a new suggestion to the first movement
 speed:                       # scanning-speed feedback on /guide/status and in RViz
   hold: 1.0                  # s a "too fast" warning stays after the last pair of image planes a voxel apart
   max_interval: 0.5          # s; frames further apart in time are a pause, not a fast sweep

@@ -43,6 +43,9 @@ float64 latency_p99             # s, 99th percentile of the same
 uint32 current_path_id
 float64 current_path_progress   # fraction of the current path's poses reached, in [0, 1]
 string next_action              # the current suggestion in words
+float64 path_expected_duration  # s of operator time the current path is expected to take (operator_time); 0: none
+float64 remaining_coverage      # share of the RoI's voxels unknown and still achievable past the obstacles found, at the last plan (NaN: none yet)
+string stop_reason              # why the guided phase ended; empty while it goes on
 string speed_warning            # while consecutive image planes lie more than a voxel apart: slow down; else empty
 string session_dir              # where the session's state and recording are kept
 string resumed_from             # state file this run continued from; empty for a fresh session

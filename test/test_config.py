@@ -94,8 +94,8 @@ def guide_with(section: str, value) -> dict:
     ("planner", {"layers": [4, 2.5, 1]}, "parameter 'planner/layers' = [4, 2.5, 1]: a list of whole numbers"),
     ("planner", {"keep": [256, "all"]}, "parameter 'planner/keep' = [256, 'all']: a list of whole numbers"),
     # Ranges name 'section/key' as the type checks do.
-    ("session", {"coverage_threshold": 1.5},
-     "parameter 'session/coverage_threshold' = 1.5 is outside the allowed range [0.0, 1.0]"),
+    ("session", {"target_coverage": 1.5},
+     "parameter 'session/target_coverage' = 1.5 is outside the allowed range [0.0, 1.0]"),
     ("session", {"max_paths": -1}, "parameter 'session/max_paths' = -1 is outside the allowed range"),
     ("session", {"completion": {"required_fraction": 2.0}},
      "parameter 'session/completion/required_fraction' = 2.0 is outside the allowed range"),

@@ -27,6 +27,8 @@ class Session:
     phase: Phase = Phase.GUIDING
     current: ScanPath | None = None
     progress: PathProgress | None = None
+    remaining_coverage: float = float("nan")
+    stop_reason: str = ""
 
 
 def small_map(voxel_size=0.004) -> VoxelMap:
@@ -224,8 +226,23 @@ def test_status_text_names_phase_coverage_and_next_action():
         vm, Session(current=path, progress=PathProgress(path)), stamp(1.0)).markers if m.ns == "status").text
     assert text.splitlines() == ["GUIDING | coverage 25.0 %",
                                  "next: fan sweep: tilt from -30° to +30° about the contact line",
-                                 "path 3 (fan): 0 % done"]
+                                 "path 3 (fan): 0 % done, about 0 s"]
     assert all(ord(c) < 256 for c in text)            # RViz's font is Latin-1
+
+
+def test_status_text_shows_what_is_still_achievable_and_the_path_time():
+    vm = small_map()
+    path = fan_path()
+    path.expected_duration = 12.4
+    session = Session(current=path, progress=PathProgress(path), remaining_coverage=0.0317)
+    text = next(m for m in markers.GuideDisplay(FRAMES).markers(vm, session, stamp(1.0)).markers
+                if m.ns == "status").text
+    assert text.splitlines()[0] == "GUIDING | coverage 0.0 % | 3.2 % more achievable"
+    assert text.splitlines()[2] == "path 3 (fan): 0 % done, about 12 s"
+    done = Session(phase=Phase.DONE, stop_reason="no path reveals enough voxels")
+    text = next(m for m in markers.GuideDisplay(FRAMES).markers(vm, done, stamp(2.0)).markers
+                if m.ns == "status").text
+    assert text.splitlines()[1] == "scan complete: no path reveals enough voxels"
 
 
 def test_image_plane_spans_the_image_width_and_depth():

@@ -60,7 +60,7 @@ def test_the_planner_goes_under_the_obstacle_once_the_priority_map_is_updated():
     voxel_map.state[8:10, 20:40, 5:20] = voxel_state.UNKNOWN              # its shadow, 600 voxels
     voxel_map.state[48:50, 20:40, 5:20] = voxel_state.UNKNOWN             # open, at x ≈ +38 mm, 600 voxels
     planner = Planner(ImageGeometry())
-    previous = np.array([0.01, 0.0])
+    previous = planner.surface_pose(0.01, 0.0, 0.0, voxel_map)
     before = planner.next_path(voxel_map, 1, previous)
     voxel_map.update_priority(planner.config.priority_margin)
     after = planner.next_path(voxel_map, 1, previous)

@@ -4,6 +4,7 @@ import pytest
 from freehand_us_guide import voxel_state
 from freehand_us_guide.geometry import ImageGeometry, make_pose, rot_x, rot_z
 from freehand_us_guide.image_analysis import FrameLabels
+from freehand_us_guide.operator_time import path_duration
 from freehand_us_guide.planner import Planner
 from freehand_us_guide.registration import Registrar
 from freehand_us_guide.scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
@@ -45,7 +46,7 @@ def test_skipping_the_end_of_a_path_is_not_complete():
 
 def test_session_runs_initial_guided_and_ends():
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
-    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(coverage_threshold=0.99))
+    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(target_coverage=0.99))
     registrar = Registrar(GEOMETRY, voxel_map)
     shape = (GEOMETRY.rows, GEOMETRY.columns)
     clear = FrameLabels(np.full(shape, voxel_state.BACKGROUND, np.uint8), np.zeros(shape, bool), np.zeros(shape, bool),
@@ -128,8 +129,8 @@ def test_a_refine_pose_at_the_tilt_limit_rocks_only_back_from_it():
 
 
 def test_session_config_is_validated():
-    with pytest.raises(ValueError, match="coverage_threshold"):
-        SessionConfig(coverage_threshold=1.5).validate()
+    with pytest.raises(ValueError, match="target_coverage"):
+        SessionConfig(target_coverage=1.5).validate()
 
 
 def test_a_probe_resting_at_the_end_of_a_short_fan_does_not_complete_it():
@@ -148,7 +149,7 @@ def test_voxels_a_path_failed_to_reveal_stop_attracting_the_planner():
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
     voxel_map.state[:] = voxel_state.BACKGROUND
     voxel_map.state[10:14, 10:14, 2:6] = voxel_state.UNKNOWN   # hidden for real: images never reveal it
-    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(coverage_threshold=1.0, max_attempts=2))
+    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(target_coverage=1.0, max_attempts=2))
     path = session.start()
     anchors = []
     for _ in range(4):
@@ -197,3 +198,62 @@ def test_drift_along_the_path_does_not_hide_its_first_waypoint():
     for pose in poses:                          # the tracker reports every pose 3 mm further along
         progress.update(make_pose(np.eye(3), pose[:3, 3] + [0.003, 0.0, 0.0]))
     assert progress.reached[0] and progress.complete
+
+
+def _clear_labels() -> FrameLabels:
+    shape = (GEOMETRY.rows, GEOMETRY.columns)
+    return FrameLabels(np.full(shape, voxel_state.BACKGROUND, np.uint8), np.zeros(shape, bool), np.zeros(shape, bool),
+                       np.zeros(shape, bool))
+
+
+def _run_initial(session: GuideSession, registrar: Registrar) -> ScanPath | None:
+    path = session.start()
+    for pose in path.poses:
+        registrar.register(_clear_labels(), pose)
+        session.observe_pose(pose)
+    return session.complete_current("tracking")
+
+
+def test_every_suggestion_carries_its_expected_operator_time_from_the_probe():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    planner = Planner(GEOMETRY)
+    session = GuideSession(voxel_map, planner)
+    path = _run_initial(session, Registrar(GEOMETRY, voxel_map))
+    assert path is not None and session.remaining_coverage > 0.0
+    assert path.expected_duration == pytest.approx(path_duration(path.poses, session.probe_pose,
+                                                                 planner.operator_time))
+    assert session.records[-1].expected_duration == path.expected_duration
+    # The sweep starts at the end nearer the probe.
+    first, last = (np.linalg.norm(p[:3, 3] - session.probe_pose[:3, 3]) for p in (path.poses[0], path.poses[-1]))
+    assert first <= last + 1e-9
+
+
+def test_target_coverage_of_the_achievable_voxels_ends_guidance():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(target_coverage=0.5))
+    # The initial scan leaves a part unknown; half of the achievable voxels known stops at once.
+    assert _run_initial(session, Registrar(GEOMETRY, voxel_map)) is None
+    assert session.coverage_of_achievable() >= 0.5
+    assert session.phase == Phase.BLURRED and "target_coverage" in session.stop_reason
+
+
+def test_min_gain_rate_ends_guidance_and_baselines_ignore_it():
+    for strategy, expect_stop in (("guided", True), ("raster", False)):
+        voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+        session = GuideSession(voxel_map, Planner(GEOMETRY), SessionConfig(strategy=strategy, min_gain_rate=1.0))
+        path = _run_initial(session, Registrar(GEOMETRY, voxel_map))
+        assert (path is None) == expect_stop
+        assert ("min_gain_rate" in session.stop_reason) == expect_stop
+
+
+def test_achievable_excludes_what_known_obstacles_hide():
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))
+    session = GuideSession(voxel_map, Planner(GEOMETRY))
+    session.update_achievable()
+    open_field = session.achievable.sum()
+    assert open_field == voxel_map.size                   # nothing known: every voxel could be seen
+    # A known plate over the whole RoI 5 mm under the skin: nothing below it is achievable.
+    voxel_map.state[:, :, -2] = voxel_state.OBSTACLE
+    session.update_achievable()
+    assert not session.achievable[:, :, :-2].any()
+    assert session.remaining_coverage == pytest.approx(session.achievable.sum() / voxel_map.size)

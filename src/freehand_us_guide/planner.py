@@ -24,6 +24,7 @@ import numpy as np
 
 from . import voxel_state
 from .geometry import ImageGeometry
+from .operator_time import OperatorTimeConfig, path_duration
 from .scan_path import PathKind, ScanPath
 from .scoring import STATE_COUNT, beam_gain, beam_template, cell_weights, column_gains, weight_table
 from .validation import check_range
@@ -303,12 +304,16 @@ class _MapView:
 
 class Planner:
     def __init__(self, geometry: ImageGeometry, config: PlannerConfig = PlannerConfig(),
-                 skin_height: float | None = None, surface: Surface | None = None):
+                 skin_height: float | None = None, surface: Surface | None = None,
+                 operator_time: OperatorTimeConfig = OperatorTimeConfig()):
         """``surface`` is the skin the probe touches; without it the skin is flat at
-        ``skin_height``, or at the top of the map when that is None too."""
+        ``skin_height``, or at the top of the map when that is None too. ``operator_time`` is the
+        operator whose time the chosen sweep spends best."""
         config.validate()
+        operator_time.validate()
         self.geometry = geometry
         self.config = config
+        self.operator_time = operator_time
         self.skin_height = skin_height
         self.surface = surface
         self.yaws = np.arange(0.0, math.pi - 1e-9, config.yaw_step)
@@ -679,20 +684,30 @@ class Planner:
         half = self.config.workspace_size / 2.0 + 1e-9
         return (np.abs(x - cx) <= half) & (np.abs(y - cy) <= half)
 
-    def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None = None,
+    def next_path(self, voxel_map: VoxelMap, path_id: int, start_pose: np.ndarray | None = None,
                   multi_resolution: bool = True) -> ScanPath | None:
-        """The next sweep to suggest, or None when no sweep gains at least min_gain voxels."""
+        """The next sweep to suggest, or None when no sweep gains at least min_gain voxels.
+
+        ``start_pose`` is where the probe is (None: unknown); the continuity term of the search
+        counts from it. Of the sweeps grown from the best anchors, the one with the most expected
+        gain per second of the operator's time wins (issue 18), each run from whichever of its
+        ends is nearer in time."""
         view = _MapView(self, voxel_map)
+        previous = None if start_pose is None else np.asarray(start_pose)[:2, 3]
         # The best image need not anchor the best sweep: both anchors grow both sweeps.
-        options = [(anchor, kind, *self.sweep(voxel_map, anchor, kind, view))
-                   for anchor in self.candidates(voxel_map, previous, multi_resolution, view)
-                   for kind in (PathKind.LINEAR, PathKind.FAN)]
-        best, kind, poses, gain = max(options, key=lambda option: option[3])
+        options = []
+        for anchor in self.candidates(voxel_map, previous, multi_resolution, view):
+            for kind in (PathKind.LINEAR, PathKind.FAN):
+                poses, gain = self.sweep(voxel_map, anchor, kind, view)
+                duration, poses = min(((path_duration(p, start_pose, self.operator_time), p)
+                                       for p in (poses, poses[::-1])), key=lambda timed: timed[0])
+                options.append((gain / duration, gain, duration, anchor, kind, poses))
+        _, gain, duration, best, kind, poses = max(options, key=lambda option: option[0])
         if gain < self.config.min_gain:
             return None
-        return ScanPath(id=path_id, kind=kind, poses=poses,
+        return ScanPath(id=path_id, kind=kind, poses=np.ascontiguousarray(poses),
                         anchor=self.surface_pose(best.x, best.y, best.yaw, voxel_map, best.tilt),
-                        expected_gain=gain, description=describe(kind, poses))
+                        expected_gain=gain, description=describe(kind, poses), expected_duration=duration)
 
     def initial_scan(self, voxel_map: VoxelMap, path_id: int = 0) -> ScanPath:
         """Parallel linear sweeps along map y that together cover the region of interest."""

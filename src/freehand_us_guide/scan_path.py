@@ -26,6 +26,7 @@ class ScanPath:
     anchor: np.ndarray                 # (4, 4)
     expected_gain: float = 0.0
     description: str = ""
+    expected_duration: float = 0.0     # s the operator needs for it from where the probe was (operator_time)
 
     def __post_init__(self):
         self.poses = np.asarray(self.poses, dtype=float).reshape(-1, 4, 4)
@@ -34,12 +35,14 @@ class ScanPath:
     def state(self) -> dict:
         """Everything that makes this path, as copies (a saved session must not see later edits)."""
         return {"id": int(self.id), "kind": self.kind.name, "poses": self.poses.copy(), "anchor": self.anchor.copy(),
-                "expected_gain": float(self.expected_gain), "description": self.description}
+                "expected_gain": float(self.expected_gain), "description": self.description,
+                "expected_duration": float(self.expected_duration)}
 
     @classmethod
     def from_state(cls, state: dict) -> "ScanPath":
         return cls(id=int(state["id"]), kind=PathKind[state["kind"]], poses=state["poses"], anchor=state["anchor"],
-                   expected_gain=float(state["expected_gain"]), description=state["description"])
+                   expected_gain=float(state["expected_gain"]), description=state["description"],
+                   expected_duration=float(state.get("expected_duration", 0.0)))
 
 
 def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:

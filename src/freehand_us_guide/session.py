@@ -10,8 +10,9 @@ from enum import Enum
 
 import numpy as np
 
-from . import refine, voxel_state
+from . import reach, refine, voxel_state
 from .geometry import make_pose, rot_x
+from .operator_time import path_duration
 from .planner import Planner
 from .scan_path import CompletionConfig, PathKind, PathProgress, ScanPath
 from .strategies import STRATEGIES, Guided, make_strategy
@@ -28,10 +29,15 @@ class Phase(str, Enum):
 
 @dataclass(frozen=True)
 class SessionConfig:
-    # Known fraction of the RoI that ends the guided phase. 1.0: guidance goes on until no sweep
-    # reveals planner min_gain voxels (the thesis's second stop clause); the thesis's 0.96 stops
-    # short of what is reachable, a fraction of the RoI the session cannot know.
-    coverage_threshold: float = 1.0
+    # Known share of the achievable voxels (known, or unknown and visible from an admissible pose
+    # past the obstacles found so far) that ends the guided phase. 1.0: guidance goes on until
+    # no sweep reveals planner min_gain voxels (the thesis's second stop clause) or min_gain_rate
+    # ends it. The thesis stopped at 0.96 of the RoI, a share that obstacles may put out of reach.
+    target_coverage: float = 1.0
+    # Expected gain of the best path, as a share of the RoI's voxels, per second of the operator's
+    # time (operator_time) below which the guided phase ends (0: never).
+    min_gain_rate: float = 0.0
+    achievable_cell: float = 0.004       # m, block length of the achievable-voxel estimate (reach.achievable)
     strategy: str = "guided"             # or a baseline: single_resolution, raster, random, initial_only
     seed: int = 0                        # for the random baseline
     max_paths: int = 40                  # guided sweeps at most (0: re-aim right after the initial scan)
@@ -45,7 +51,9 @@ class SessionConfig:
     completion: CompletionConfig = field(default_factory=CompletionConfig)
 
     def validate(self) -> None:
-        check_range("session/coverage_threshold", self.coverage_threshold, 0.0, 1.0)
+        check_range("session/target_coverage", self.target_coverage, 0.0, 1.0)
+        check_range("session/min_gain_rate", self.min_gain_rate, 0.0, 1.0)
+        check_range("session/achievable_cell", self.achievable_cell, 2e-4, 0.05)
         if self.strategy not in STRATEGIES:
             raise ValueError(f"parameter 'session/strategy' = {self.strategy!r} must be one of {', '.join(STRATEGIES)}")
         check_range("session/max_paths", self.max_paths, 0, 10000)
@@ -70,6 +78,7 @@ class PathRecord:
     coverage_at_start: float = 0.0
     coverage_at_end: float | None = None
     planning_time: float = 0.0
+    expected_duration: float = 0.0      # s of operator time the path was expected to take
 
 
 class GuideSession:
@@ -95,13 +104,19 @@ class GuideSession:
         self.attempts = np.zeros(voxel_map.shape, dtype=np.uint8)
         self.before_refine: dict[str, int] | None = None    # blurred and weak voxels when that phase began
         self.refine_targets: np.ndarray | None = None       # the blurred voxels then
+        self.probe_pose: np.ndarray | None = None            # the last tracked probe pose (4×4)
+        self.achievable: np.ndarray | None = None            # voxels still worth a view, at the last plan
+        self.stop_reason = ""                                 # why the guided phase ended
+        self._poses = reach.AdmissiblePoses.sparse(planner.config)
 
     def _suggest(self, path: ScanPath, planning_time: float) -> ScanPath:
+        if path.expected_duration <= 0.0:
+            path.expected_duration = path_duration(path.poses, self.probe_pose, self.planner.operator_time)
         self.current = path
         self.progress = PathProgress(path, self.config.completion)
         self.records.append(PathRecord(path.id, path.kind.name, len(path.poses), path.expected_gain,
                                        self.clock(), coverage_at_start=self.map.coverage(),
-                                       planning_time=planning_time))
+                                       planning_time=planning_time, expected_duration=path.expected_duration))
         return path
 
     def _new_id(self) -> int:
@@ -113,6 +128,7 @@ class GuideSession:
 
     def observe_pose(self, probe_pose: np.ndarray) -> bool:
         """Track progress along the current path; True when it is complete by tracking."""
+        self.probe_pose = np.array(probe_pose, dtype=float)
         if self.progress is None:
             return False
         self.progress.update(probe_pose)
@@ -130,10 +146,11 @@ class GuideSession:
         record.completed_at, record.completed_by = self.clock(), by
         record.coverage_at_end = self.map.coverage()
         self._count_attempts(self.current)
-        previous = self.current.anchor[:2, 3]
+        if self.probe_pose is None:                 # untracked: the operator ended where the path does
+            self.probe_pose = self.current.poses[-1].copy()
         self.current, self.progress = None, None
         if self.phase in (Phase.INITIAL, Phase.GUIDING):
-            path = self._plan(previous)
+            path = self._plan()
             if path is not None:
                 self.phase = Phase.GUIDING
                 return path
@@ -164,19 +181,52 @@ class GuideSession:
         planning.state[given_up] = voxel_state.BACKGROUND   # worth nothing to the planner, blocks nothing
         return planning
 
-    def _plan(self, previous: np.ndarray) -> ScanPath | None:
+    def update_achievable(self) -> None:
+        """The voxels still worth a view: unknown, not given up, and visible from an admissible
+        pose past the obstacles found so far (reach.achievable, 50-90 ms at 1 and 2 mm)."""
+        skin = float(self.planner.surface_of(self.map).height(*self.planner.config.workspace_center))
+        seen = reach.achievable(self.map, self.planner.geometry, self._poses, skin, self.config.achievable_cell)
+        self.achievable = seen & (self.map.state == voxel_state.UNKNOWN) & ~self.given_up
+
+    def coverage_of_achievable(self) -> float:
+        """Known voxels / (known + still achievable) at the last plan (the target_coverage measure)."""
+        known = int((self.map.state != voxel_state.UNKNOWN).sum())
+        left = 0 if self.achievable is None else int(self.achievable.sum())
+        return known / (known + left) if known + left else 1.0
+
+    @property
+    def remaining_coverage(self) -> float:
+        """Share of the RoI's voxels still achievable and unknown at the last plan (NaN before one)."""
+        return float("nan") if self.achievable is None else float(self.achievable.mean())
+
+    def _plan(self) -> ScanPath | None:
         guided = sum(1 for r in self.records if r.kind != PathKind.INITIAL.name)
-        if self.map.coverage() >= self.config.coverage_threshold or guided >= self.config.max_paths:
-            return None
         started = time.perf_counter()
+        self.update_achievable()
+        if self.coverage_of_achievable() >= self.config.target_coverage:
+            return self._stop(f"{100 * self.coverage_of_achievable():.1f} % of the achievable voxels known "
+                              f"(session/target_coverage {self.config.target_coverage:g})")
+        if guided >= self.config.max_paths:
+            return self._stop(f"{guided} guided paths (session/max_paths)")
         # Algorithm 2: the priority map follows the map before every plan (counted in the planning time).
         self.map.update_priority(self.planner.config.priority_margin)
-        path = self.strategy.next_path(self._planning_map(), self._next_id, previous)
+        path = self.strategy.next_path(self._planning_map(), self._next_id, self.probe_pose)
         self.last_planning_time = time.perf_counter() - started
         if path is None:
-            return None
+            return self._stop("no path reveals enough voxels")
+        if path.expected_duration <= 0.0:
+            path.expected_duration = path_duration(path.poses, self.probe_pose, self.planner.operator_time)
+        rate = path.expected_gain / self.map.size / max(path.expected_duration, 1e-3)
+        if isinstance(self.strategy, Guided) and rate < self.config.min_gain_rate:
+            return self._stop(f"the best path would add {100 * 60 * rate:.2f} % of the region per minute "
+                              f"(session/min_gain_rate {100 * 60 * self.config.min_gain_rate:.2f} %/min)")
         self._next_id += 1
         return self._suggest(path, self.last_planning_time)
+
+    def _stop(self, reason: str) -> None:
+        """End the guided phase for ``reason`` (kept for the status and the summary)."""
+        self.stop_reason = reason
+        return None
 
     def refine_queries(self, max_queries: int) -> np.ndarray:
         """Phase BLURRED begins: note its blurred voxels (the targets) and return the centres to
@@ -237,7 +287,9 @@ class GuideSession:
                 "before_refine": None if self.before_refine is None else dict(self.before_refine),
                 "refine_targets": None if self.refine_targets is None else self.refine_targets.copy(),
                 "strategy": self.config.strategy,
-                "strategy_state": self.strategy.state()}
+                "strategy_state": self.strategy.state(),
+                "probe_pose": None if self.probe_pose is None else self.probe_pose.copy(),
+                "stop_reason": self.stop_reason}
 
     @classmethod
     def restore(cls, state: dict, voxel_map: VoxelMap, planner: Planner, config: SessionConfig = SessionConfig(),
@@ -264,4 +316,8 @@ class GuideSession:
         session.before_refine = state["before_refine"]
         session.refine_targets = None if state["refine_targets"] is None else np.asarray(state["refine_targets"], bool)
         session.strategy.restore(state["strategy_state"])
+        session.probe_pose = None if state.get("probe_pose") is None else np.asarray(state["probe_pose"], float)
+        session.stop_reason = str(state.get("stop_reason", ""))
+        if session.phase == Phase.GUIDING:
+            session.update_achievable()
         return session

@@ -1,6 +1,6 @@
 """Where the next path comes from: the guided planner, or a baseline to compare it against.
 
-Every strategy answers ``next_path(voxel_map, path_id, previous_xy) -> ScanPath | None`` so the
+Every strategy answers ``next_path(voxel_map, path_id, probe_pose) -> ScanPath | None`` so the
 session, the nodes and the launch files are the same for all of them. ``state()`` and
 ``restore(state)`` carry a baseline's position (raster lane, random generator) across a restart:
 a resumed session suggests the path the uninterrupted one would have.
@@ -35,14 +35,14 @@ class Guided(_FromTheMap):
         self.planner = planner
         self.multi_resolution = multi_resolution
 
-    def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None) -> ScanPath | None:
-        return self.planner.next_path(voxel_map, path_id, previous, self.multi_resolution)
+    def next_path(self, voxel_map: VoxelMap, path_id: int, probe_pose: np.ndarray | None) -> ScanPath | None:
+        return self.planner.next_path(voxel_map, path_id, probe_pose, self.multi_resolution)
 
 
 class InitialOnly(_FromTheMap):
     """The initial scan and nothing else."""
 
-    def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None) -> ScanPath | None:
+    def next_path(self, voxel_map: VoxelMap, path_id: int, probe_pose: np.ndarray | None) -> ScanPath | None:
         return None
 
 
@@ -63,7 +63,7 @@ class Raster:
         self.lanes += [((cx - f * half, cy + o), (cx + f * half, cy + o), math.pi / 2) for o, f in zip(offsets, flip)]
         self.done = 0
 
-    def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None) -> ScanPath | None:
+    def next_path(self, voxel_map: VoxelMap, path_id: int, probe_pose: np.ndarray | None) -> ScanPath | None:
         if self.done >= len(self.lanes):
             return None
         (x0, y0), (x1, y1), yaw = self.lanes[self.done]
@@ -89,7 +89,7 @@ class RandomPoses:
         self.rng = np.random.default_rng(seed)
         self.remaining = max_paths
 
-    def next_path(self, voxel_map: VoxelMap, path_id: int, previous: np.ndarray | None) -> ScanPath | None:
+    def next_path(self, voxel_map: VoxelMap, path_id: int, probe_pose: np.ndarray | None) -> ScanPath | None:
         if self.remaining <= 0:
             return None
         self.remaining -= 1

@@ -90,7 +90,7 @@ def run_decisions(planner: Planner, voxel_map: VoxelMap, simulator, analyzer: Im
                   priority: bool) -> dict:
     """Time ``decisions`` next-path decisions, registering each suggested path before the next."""
     rig = ScanRig(simulator, analyzer, Registrar(geometry, voxel_map))
-    previous = initial.anchor[:2, 3]
+    start = initial.poses[-1]          # where the probe is: the end of the last path
     times, priority_times, ratios, kinds, gains, tilts = [], [], [], [], [], []
     for decision in range(decisions):
         if priority:
@@ -100,12 +100,12 @@ def run_decisions(planner: Planner, voxel_map: VoxelMap, simulator, analyzer: Im
         elapsed = []
         for _ in range(repeats):
             started = time.perf_counter()
-            path = planner.next_path(voxel_map, decision + 1, previous)
+            path = planner.next_path(voxel_map, decision + 1, start)
             elapsed.append(time.perf_counter() - started)
         times += elapsed
         if exhaustive:
-            multi = planner.best_candidate(voxel_map, previous, multi_resolution=True)
-            full = planner.best_candidate(voxel_map, previous, multi_resolution=False)
+            multi = planner.best_candidate(voxel_map, start[:2, 3], multi_resolution=True)
+            full = planner.best_candidate(voxel_map, start[:2, 3], multi_resolution=False)
             ratios.append(multi.score / full.score if full.score > 0 else 1.0)
         if path is None:
             break
@@ -113,7 +113,7 @@ def run_decisions(planner: Planner, voxel_map: VoxelMap, simulator, analyzer: Im
         gains.append(round(path.expected_gain, 1))
         tilts.append(round(math.degrees(tilt_angle(path.anchor)), 1))
         rig.scan(path.poses)
-        previous = path.anchor[:2, 3]
+        start = path.poses[-1]
     result = {"plan_ms": 1000.0 * statistics.median(times), "plan_ms_min": 1000.0 * min(times),
               "plan_ms_max": 1000.0 * max(times), "decisions": len(kinds), "kinds": kinds,
               "anchor_tilts_deg": tilts, "expected_gains": gains, "coverage_final": voxel_map.coverage()}

@@ -750,7 +750,8 @@ def scale_main(argv: list[str]) -> int:
 
     # Warm-up on a 5 mm map (numba compilation, first calls), not timed.
     scratch = VoxelMap(dataclasses.replace(roi, voxel_size=0.005))
-    scratch_session = GuideSession(scratch, Planner(geometry, config.planner), config.session)
+    planner = Planner(geometry, config.planner, operator_time=config.operator_time)
+    scratch_session = GuideSession(scratch, planner, config.session)
     first = scratch_session.start()
     Registrar(geometry, scratch).register(analyzer.analyze(simulator.render(first.poses[0])), first.poses[0])
     scratch_session.complete_current("operator")
@@ -759,7 +760,7 @@ def scale_main(argv: list[str]) -> int:
     built = time.perf_counter()
     voxel_map = VoxelMap(roi)
     registrar = Registrar(geometry, voxel_map)
-    session = GuideSession(voxel_map, Planner(geometry, config.planner), config.session)
+    session = GuideSession(voxel_map, planner, config.session)
     display = GuideDisplay(setup.frames, geometry)
     build_s = time.perf_counter() - built
     # Wall-clock times, and the CPU time of this thread (what the load of others does not change).
@@ -802,7 +803,6 @@ def scale_main(argv: list[str]) -> int:
           f"{100 * voxel_map.coverage():.1f} %", flush=True)
     plans, completes, kinds = [], [], []
     for _ in range(args.decisions):
-        previous = session.current.anchor[:2, 3]
         started = time.perf_counter()
         path = session.complete_current("operator")
         completes.append(time.perf_counter() - started)
@@ -811,7 +811,7 @@ def scale_main(argv: list[str]) -> int:
         planning_map = session._planning_map()          # as GuideSession._plan times it
         for _ in range(args.repeats):
             started = time.perf_counter()
-            session.strategy.next_path(planning_map, path.id, previous)
+            session.strategy.next_path(planning_map, path.id, session.probe_pose)
             plans.append(time.perf_counter() - started)
         plans.append(session.last_planning_time)
         kinds.append(path.kind.name)

@@ -62,7 +62,7 @@ DIAGNOSTICS_PERIOD = 1.0  # s between /diagnostics messages
 # What dynamic_reconfigure may change while the node runs (cfg/Analysis.cfg, cfg/Session.cfg).
 TUNABLE = {"analysis": ("signal_level", "shadow_level", "shadow_rest", "shadow_echoes", "shadow_length",
                         "obstacle_level", "inclusion_contrast", "inclusion_mean_contrast", "contact_min_mean"),
-           "session": ("coverage_threshold", "max_paths", "auto_complete")}
+           "session": ("target_coverage", "min_gain_rate", "max_paths", "auto_complete")}
 
 
 @dataclasses.dataclass
@@ -175,8 +175,8 @@ class CalculationNode:
         self.map, self.geometry = voxel_map, geometry
         self.analyzer = ImageAnalyzer(geometry, cfg.analysis)
         self.registrar = Registrar(geometry, self.map)
-        self.session = session or GuideSession(self.map, Planner(geometry, planner_config), cfg.session,
-                                               clock=rospy.get_time)
+        planner = Planner(geometry, planner_config, operator_time=cfg.operator_time)
+        self.session = session or GuideSession(self.map, planner, cfg.session, clock=rospy.get_time)
         self.display = markers.GuideDisplay(self.frames, geometry)
         self.speed = ScanSpeedMonitor(geometry, voxel_map.voxel_size, cfg.speed)
 
@@ -191,7 +191,8 @@ class CalculationNode:
         auto = bool(extras["roi_auto"])
         planner_config = self._planner_for(from_mapping(RoiConfig, state.roi, "roi")) if auto else self.config.planner
         try:
-            session = restore_session(state, Planner(self.geometry, planner_config), self.config.session,
+            planner = Planner(self.geometry, planner_config, operator_time=self.config.operator_time)
+            session = restore_session(state, planner, self.config.session,
                                       roi=None if auto else self.config.roi, clock=rospy.get_time)
         except (RoiMismatch, StateError, ValueError, KeyError) as error:
             rospy.logfatal(f"calculation_node: cannot resume the session in {self.session_dir} from {path}: {error} "
@@ -682,11 +683,13 @@ class CalculationNode:
         status.header.stamp = rospy.Time.now()
         status.session_dir, status.resumed_from = self.session_dir, self.resumed_from
         status.speed_warning = self.speed.warning(rospy.get_time())
+        status.remaining_coverage, status.stop_reason = self.session.remaining_coverage, self.session.stop_reason
         current = self.session.current
         if current is not None:
             status.current_path_id = current.id
             status.current_path_progress = self.session.progress.fraction
             status.next_action = current.description
+            status.path_expected_duration = current.expected_duration
         else:
             status.next_action = "done" if self.session.phase == Phase.DONE else "planning"
         self.status_pub.publish(status)

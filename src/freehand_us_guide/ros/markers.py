@@ -353,13 +353,17 @@ class GuideDisplay:
     def _status(self, voxel_map: VoxelMap, session: GuideSession, stamp, notice: str = "") -> Marker:
         """Phase, coverage and the next action in words, above the region of interest."""
         path = session.current
-        lines = [f"{session.phase.value} | coverage {100.0 * voxel_map.coverage():.1f} %"]
+        head = f"{session.phase.value} | coverage {100.0 * voxel_map.coverage():.1f} %"
+        if not math.isnan(session.remaining_coverage):
+            head += f" | {100.0 * session.remaining_coverage:.1f} % more achievable"
+        lines = [head]
         if path is not None:
             done = session.progress.fraction if session.progress is not None else 0.0
             lines += [f"next: {path.description}",
-                      f"path {path.id} ({path.kind.name.lower()}): {100.0 * done:.0f} % done"]
+                      f"path {path.id} ({path.kind.name.lower()}): {100.0 * done:.0f} % done, "
+                      f"about {path.expected_duration:.0f} s"]
         elif session.phase == Phase.DONE:
-            lines.append("scan complete")
+            lines.append("scan complete" + (f": {session.stop_reason}" if session.stop_reason else ""))
         else:
             lines.append("planning the next sweep")
         if notice:

@@ -8,6 +8,7 @@ import rospy
 
 from ..config import from_mapping
 from ..image_analysis import AnalysisConfig
+from ..operator_time import OperatorTimeConfig
 from ..planner import PlannerConfig
 from ..probe import ProbeSetup
 from ..scan_speed import SpeedConfig
@@ -67,6 +68,7 @@ class CalculationConfig:
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
+    operator_time: OperatorTimeConfig = field(default_factory=OperatorTimeConfig)
     speed: SpeedConfig = field(default_factory=SpeedConfig)
     node: CalculationNodeConfig = field(default_factory=CalculationNodeConfig)
 

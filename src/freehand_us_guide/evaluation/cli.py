@@ -18,7 +18,7 @@ import yaml
 
 from ..strategies import STRATEGIES
 
-BUILT_IN_PHANTOMS = ("thesis", "ribs", "oblique")
+BUILT_IN_PHANTOMS = ("thesis", "ribs", "oblique", "twodepth")
 QUICK = {"phantoms": ["thesis"], "strategies": ["guided", "raster", "initial_only"], "voxel_sizes": [0.005],
          "seeds": [1]}
 

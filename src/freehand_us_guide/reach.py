@@ -46,7 +46,8 @@ class AdmissiblePoses:
                tilt_step: float = math.radians(15.0)) -> "AdmissiblePoses":
         """Every few of the planner's yaws and fan tilts (upright and the extreme tilts kept when
         they are multiples of ``tilt_step``): for an estimate that runs before every plan. With the
-        defaults, 54 of 750 directions mark within 1.2 % of all of them on the three phantoms."""
+        defaults, 54 of 750 directions mark within 1.8 % of all of them on the three phantoms at 1 mm
+        (docs/planner.md, "Operator time")."""
         full = cls.from_planner(config)
         yaw_every = max(1, round(yaw_step / config.yaw_step))
         tilt_every = max(1, round(tilt_step / config.fan_step))

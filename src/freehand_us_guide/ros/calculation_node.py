@@ -662,7 +662,8 @@ class CalculationNode:
                        "before_refine": self.session.before_refine,
                        "refine_targets": None if targets is None else int(targets.sum()),
                        "refine_targets_left": None if targets is None else int((targets & self.map.blurred).sum()),
-                       "given_up_voxels": int(self.session.given_up.sum())})
+                       "given_up_voxels": int(self.session.given_up.sum()),
+                       "stop_reason": self.session.stop_reason})
             self.results_written = True
             rospy.loginfo(f"results written: {labelmap} with {colours} (3D Slicer), {json_path}, {png_path}")
 

@@ -1,6 +1,8 @@
 #!/usr/bin/python3
 """rostest driver: what ROS users expect beside the guide's own topics — dynamic_reconfigure of the
-analysis (the next image's labels change), nav_msgs/Path, /diagnostics, the "path done" button."""
+analysis (the next image's labels change), nav_msgs/Path, /diagnostics, the "path done" button,
+the status's operator-time fields."""
+import math
 import threading
 import unittest
 
@@ -15,6 +17,8 @@ from sensor_msgs.msg import Image
 from visualization_msgs.msg import InteractiveMarkerFeedback
 
 from freehand_us_guide.msg import GuideStatus, ScanPath
+from freehand_us_guide.operator_time import OperatorTimeConfig, path_duration
+from freehand_us_guide.ros.conversions import msg_to_scan_path
 
 from check_bad_inputs import camera_transform
 
@@ -128,6 +132,19 @@ class InterfacesTest(unittest.TestCase):
         rospy.sleep(2.0)
         self.assertEqual(self.status.paths_completed, 1)
         self.assertEqual(self.status.current_path_id, following)
+
+        # Operator time: the guided path's expected duration is its own moves at the configured
+        # speeds plus the transit from the probe (within the RoI: at most 0.17 m at 16 mm/s), and
+        # what is still achievable is known after the first plan.
+        self.wait_for(lambda: self.scan_path is not None and self.scan_path.id == following, 5.0, "the next path")
+        own = path_duration(msg_to_scan_path(self.scan_path).poses, None, OperatorTimeConfig())
+        self.assertGreaterEqual(self.status.path_expected_duration, own - 1e-6)
+        self.assertLessEqual(self.status.path_expected_duration, own + 0.17 / 0.016)
+        remaining = self.status.remaining_coverage
+        self.assertFalse(math.isnan(remaining))
+        self.assertGreater(remaining, 0.0)
+        self.assertLessEqual(remaining, 1.0 - self.status.coverage + 1e-9)
+        self.assertEqual(self.status.stop_reason, "")
 
 
 if __name__ == "__main__":

@@ -183,9 +183,90 @@ def test_session_metrics_curve_and_counts():
     assert result["planning_time"] == pytest.approx(0.75) and result["planning_time_max"] == 0.5
     assert result["probe_travel"] == pytest.approx(0.01 + 2 * (0.01 + 0.01))
     assert result["dropped_inputs"] == 3 and result["session_time"] == 120.0
-    assert metrics.session_metrics(summary, snapshots, truth, None, np.zeros(3))["probe_travel"] is None
+    untimed = metrics.session_metrics(summary, snapshots, truth, None, np.zeros(3))
+    assert untimed["probe_travel"] is None and untimed["curve_operator_time"] is None
+    assert untimed["actions_to_90"] == 3 and untimed["operator_time_to_90"] is None
+    # Each path: 0.5 s reaction and 10 mm at 8 mm/s; the first starts at the start pose, the later
+    # ones 10 mm back at 16 mm/s (0.625 s).
+    assert result["curve_operator_time"] == pytest.approx([1.75, 4.125, 6.5])
+    assert result["operator_time"] == pytest.approx(6.5) and result["operator_time_to_90"] == pytest.approx(6.5)
+    assert result["actions_to_95"] is None and result["curve_kind"] == ["INITIAL", "FAN", "LINEAR"]
+    assert result["curve_gain_rate"] == [None, None, None]      # records without expected_duration
     with pytest.raises(ValueError, match="snapshot"):
         metrics.session_metrics(summary, [], truth, None, np.zeros(3))
+    with pytest.raises(ValueError, match="3 completed paths but 2 map snapshots"):
+        metrics.session_metrics(summary, snapshots[:2], truth, None, np.zeros(3))
+
+
+def test_operator_time_counts_only_completed_paths_at_the_products_speed():
+    truth = truth_of(small_map().shape)                        # 50 voxels
+    snapshots = [small_map(), small_map()]
+    summary = {"paths": [
+        {"kind": "INITIAL", "completed_at": 10.0, "expected_gain": 50.0, "expected_duration": 5.0},
+        {"kind": "FAN", "completed_at": None, "expected_gain": 20.0, "expected_duration": 2.0},   # not done
+        {"kind": "FAN", "completed_at": 30.0, "expected_gain": 10.0, "expected_duration": 4.0}]}
+    fan = np.array([pose_at(0.016, 0.0), upright_probe_pose(0.016, 0.0, 0.0, 0.0, 0.35)])
+    paths = [np.array([pose_at(0.008, 0.0), pose_at(0.016, 0.0)]), np.array([pose_at(0.1, 0.1)]), fan]
+    result = metrics.session_metrics(summary, snapshots, truth, paths, np.zeros(3))
+    # Initial: 0.5 s reaction + 8 mm transit at 16 mm/s + 8 mm at 8 mm/s = 2.0 s; the fan from where the
+    # initial scan ended: 0.5 s + 0.35 rad at 0.35 rad/s = 1.5 s. The skipped path costs nothing.
+    assert result["curve_operator_time"] == pytest.approx([2.0, 3.5])
+    assert result["curve_gain_rate"] == pytest.approx([50 / 50 / 5.0, 10 / 50 / 4.0])
+    slow = metrics.session_metrics(summary, snapshots, truth, paths, np.zeros(3),
+                                   metrics.OperatorTimeConfig(speed=0.004))
+    assert slow["curve_operator_time"] == pytest.approx([3.0, 4.5])
+
+
+def test_path_operator_times_chain_from_the_start_pose():
+    start = upright_probe_pose(0.0, 0.0, 0.0, 0.0)
+    paths = [np.array([pose_at(0.0, 0.016), pose_at(0.0, 0.032)]), np.array([pose_at(0.0, 0.032)])]
+    times = metrics.path_operator_times(paths, start)
+    assert times == pytest.approx([0.5 + 1.0 + 2.0, 0.5])     # the second path starts where the first ended
+    assert metrics.path_operator_times(paths, np.zeros(3)) == pytest.approx(times)
+    assert metrics.path_operator_times([], start) == []
+
+
+def test_level_crossings_first_action_at_or_above_each_level():
+    coverage = [0.5, 0.91, 0.949, 0.95, 0.99]
+    crossings = metrics.level_crossings(coverage, [10.0, 20.0, 30.0, 40.0, 50.0])
+    assert crossings == {"actions_to_90": 2, "operator_time_to_90": 20.0, "actions_to_95": 4,
+                         "operator_time_to_95": 40.0, "actions_to_98": 5, "operator_time_to_98": 50.0}
+    short = metrics.level_crossings(coverage[:3], None)
+    assert short["actions_to_90"] == 2 and short["operator_time_to_90"] is None
+    assert short["actions_to_95"] is None and short["operator_time_to_95"] is None
+
+
+def test_value_at_time_steps_after_each_completed_action():
+    curve, times = [0.5, 0.8, 0.9], [30.0, 70.0, 200.0]
+    assert [metrics.value_at_time(curve, times, t) for t in (20.0, 60.0, 70.0, 199.0, 300.0)] == \
+        [0.0, 0.5, 0.8, 0.8, 0.9]
+
+
+def test_gain_rate_as_the_session_computes_it():
+    assert metrics.gain_rate(100.0, 10.0, 1000) == pytest.approx(0.01)
+    assert metrics.gain_rate(1.0, 0.0, 1000) == pytest.approx(1.0)        # durations floored at 1 ms
+
+
+def replay_metrics() -> dict:
+    return {"curve_kind": ["INITIAL", "FAN", "LINEAR", "FAN", "REFINE"],
+            "curve_gain_rate": [0.0, 0.003, 0.001, 0.002, None],
+            "curve_coverage_reachable": [0.6, 0.8, 0.9, 0.95, 0.96],
+            "curve_operator_time": [50.0, 60.0, 80.0, 90.0, 95.0]}
+
+
+def test_stop_replay_stops_before_the_first_guided_path_below_the_rate():
+    m = replay_metrics()
+    stop = metrics.stop_replay(m, 0.0015)                 # the LINEAR path (0.001/s) is not suggested
+    assert stop["stopped"] and stop["actions"] == 2
+    assert stop["coverage_reachable"] == 0.8 and stop["operator_time"] == 60.0
+    assert stop["coverage_lost"] == pytest.approx(0.95 - 0.8) and stop["operator_time_saved"] == pytest.approx(30.0)
+    never = metrics.stop_replay(m, 0.0)                   # the initial scan's rate 0 is not judged
+    assert not never["stopped"] and never["actions"] == 4 and never["coverage_lost"] == 0.0
+    assert metrics.stop_replay(m, 0.01)["actions"] == 1
+    assert metrics.stop_replay(m, 0.0025)["actions"] == 2    # the first FAN (0.003/s) passes
+    assert metrics.stop_replay(m, 0.003)["actions"] == 2     # at the threshold it passes too, as in the session
+    untimed = metrics.stop_replay({**m, "curve_operator_time": None}, 0.0015)
+    assert untimed["operator_time"] is None and untimed["actions"] == 2
 
 
 def test_ground_truth_is_cached_per_phantom_and_voxel_size(tmp_path):

@@ -3,7 +3,9 @@ against ground truth, with a table, plots and every run in JSON.
 
 Runs go one at a time through guide.launch (headless), each against its own ROS master. The
 records accumulate in OUT/runs.json: running again with the same --out skips the runs that
-succeeded before (--rerun repeats them), so a matrix can be filled in several sittings.
+succeeded before (--rerun repeats them), so a matrix can be filled in several sittings. --also
+adds the runs of other --out folders (sittings side by side) to the report without writing to
+those folders.
 """
 from __future__ import annotations
 
@@ -63,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--report-only", action="store_true", help="no sessions: rebuild the report from runs.json")
     parser.add_argument("--rescore", action="store_true",
                         help="with --report-only: score the successful runs again from their folders first")
+    parser.add_argument("--also", nargs="+", default=[], metavar="DIR",
+                        help="more --out folders whose runs.json the report merges in (read only; a run in "
+                        "several: the successful one, then the one finished last)")
     return parser
 
 
@@ -72,13 +77,30 @@ def _save(path: pathlib.Path, records: dict) -> None:
     os.replace(partial, path)
 
 
+def merge(*sittings: dict) -> dict:
+    """Records of several runs.json by key: a successful run over a failed one, then the one
+    finished last (the ISO timestamps sort in time)."""
+    merged: dict = {}
+    for records in sittings:
+        for key, record in records.items():
+            earlier = merged.get(key)
+            rank = (record["status"] == "ok", record.get("finished_at") or "")
+            if earlier is None or rank > (earlier["status"] == "ok", earlier.get("finished_at") or ""):
+                merged[key] = record
+    return merged
+
+
 def _rescore(records: dict, args) -> None:
     """Metrics of every successful run again from its folder (after a change of the metrics)."""
     from . import runner
 
     package = runner.package_dir()
+    gone = []
     for record in records.values():
         if record["status"] != "ok":
+            continue
+        if not (pathlib.Path(record["run_dir"]) / "summary.json").exists():
+            gone.append(record["key"])
             continue
         spec = runner.RunSpec(record["phantom"], record["phantom_path"], record["strategy"], record["voxel_size"],
                               record["seed"])
@@ -90,6 +112,9 @@ def _rescore(records: dict, args) -> None:
             record["metrics"] = runner.score_run(spec, pathlib.Path(record["run_dir"]), config)
         except (OSError, ValueError, KeyError) as error:
             print(f"evaluate: {record['key']}: not rescored ({type(error).__name__}: {error})", file=sys.stderr)
+    if gone:
+        print(f"evaluate: {len(gone)} runs not rescored, their folders are gone (kept as scored before; "
+              f"e.g. {gone[0]})", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,21 +165,30 @@ def main(argv: list[str] | None = None) -> int:
                        if record["status"] == "ok" else f"FAILED: {record['reason']}")
             print(f"evaluate: [{index}/{len(specs)}] {spec.key}: {outcome} "
                   f"({record['wall_time'] or 0:.0f} s; {time.monotonic() - started:.0f} s so far)", flush=True)
-    if not records:
+    also = []
+    for folder in args.also:
+        path = pathlib.Path(folder).resolve() / "runs.json"
+        if not path.exists():
+            print(f"evaluate: --also {folder}: no {path}", file=sys.stderr)
+            return 2
+        also.append(json.loads(path.read_text()))
+    if not records and not any(also):
         print(f"evaluate: no runs in {runs_path}", file=sys.stderr)
         return 1
     if args.report_only and args.rescore:
-        _rescore(records, args)
-        _save(runs_path, records)
+        for sitting in [records] + also:
+            _rescore(sitting, args)
+        _save(runs_path, records)          # the --also folders stay as they are: their sessions may still run
+    merged = list(merge(records, *also).values())
     from . import report
 
-    written = report.write_report(list(records.values()), out / "report.md", out / "plots")
+    written = report.write_report(merged, out / "report.md", out / "plots", write_runs=True)
     print(f"evaluate: report {written}")
     if args.docs:
         docs = pathlib.Path(args.docs)
-        written = report.write_report(list(records.values()), docs, docs.with_suffix(""), runs_json=runs_path,
-                                      into_markers=True)
+        written = report.write_report(merged, docs, docs.with_suffix(""), write_runs=True, into_markers=True)
         print(f"evaluate: report written into {written}")
-    failed = sum(r["status"] != "ok" for r in records.values())
-    print(f"evaluate: {len(records) - failed} runs ok, {failed} failed; every run in {runs_path}")
+    failed = sum(r["status"] != "ok" for r in merged)
+    print(f"evaluate: {len(merged) - failed} runs ok, {failed} failed; every run of the report in "
+          f"{out / 'plots' / 'runs.json'}")
     return 0

@@ -7,6 +7,10 @@ about the contact line in fan steps up to the maximum tilt), each image seen as
 first obstacle sample, to the image depth). Voxels outside it cannot be known by any strategy,
 so coverage is scored against it. The under-obstacle region is every voxel with an obstacle
 voxel above it in its column of the true voxel states: what guidance has to look under.
+
+Operator time is what the suggested paths cost the product's operator (``operator_time``'s
+defaults, 8 mm/s along paths), not the session's wall time: the evaluation's simulated hand
+moves faster to save wall time.
 """
 from __future__ import annotations
 
@@ -21,7 +25,8 @@ from typing import Sequence
 import numpy as np
 
 from .. import voxel_state
-from ..geometry import ImageGeometry
+from ..geometry import ImageGeometry, upright_probe_pose
+from ..operator_time import OperatorTimeConfig, path_duration
 from .. import reach
 from ..reach import AdmissiblePoses
 from ..simulation.phantom import Phantom
@@ -29,6 +34,10 @@ from ..voxel_map import RoiConfig, VoxelMap
 
 # Bump when the reachable-set computation changes, so stale cache files are not reused.
 CACHE_VERSION = 1
+# Shares of the reachable voxels whose crossing is reported (actions and operator time to reach them).
+LEVELS = (0.90, 0.95, 0.98)
+# Path kinds the guided phase's stop rule judges (session._plan): not the initial scan, not REFINE.
+UNGUIDED_KINDS = ("INITIAL", "REFINE")
 
 
 def obstacle_grid(phantom: Phantom, cell: float) -> tuple[np.ndarray, np.ndarray]:
@@ -171,18 +180,99 @@ def value_after(curve: Sequence[float], actions: int) -> float:
     return float(curve[min(actions, len(curve)) - 1])
 
 
+def start_pose_of(start: np.ndarray) -> np.ndarray:
+    """The operator's starting probe pose: a (4, 4) pose as given, a (3,) position upright at yaw 0
+    (as operator_node places the probe)."""
+    start = np.asarray(start, dtype=float)
+    return start if start.shape == (4, 4) else upright_probe_pose(*start, 0.0)
+
+
+def path_operator_times(paths: Sequence[np.ndarray], start: np.ndarray,
+                        config: OperatorTimeConfig = OperatorTimeConfig()) -> list[float]:
+    """Seconds the operator of ``config`` needs for each of ``paths`` (in order), the first from
+    ``start``, each later one from where the previous one ended."""
+    pose = start_pose_of(start)
+    times = []
+    for poses in paths:
+        poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
+        times.append(path_duration(poses, pose, config))
+        if len(poses):
+            pose = poses[-1]
+    return times
+
+
+def first_reaching(curve: Sequence[float | None], level: float) -> int | None:
+    """The number of actions after which ``curve`` first reaches ``level`` (None: never)."""
+    for k, value in enumerate(curve, 1):
+        if value is not None and value >= level:
+            return k
+    return None
+
+
+def level_crossings(coverage: Sequence[float | None], operator_time: Sequence[float] | None) -> dict:
+    """Actions and operator time (s, at the end of the action that crosses) to each of LEVELS of
+    the reachable voxels; None when never reached, or operator time unknown."""
+    result = {}
+    for level in LEVELS:
+        k = first_reaching(coverage, level)
+        name = f"{round(100 * level)}"
+        result[f"actions_to_{name}"] = k
+        result[f"operator_time_to_{name}"] = None if k is None or operator_time is None else operator_time[k - 1]
+    return result
+
+
+def value_at_time(curve: Sequence[float | None], operator_time: Sequence[float], seconds: float) -> float | None:
+    """A curve's value after the last action done within ``seconds`` of cumulative operator time
+    (same indexing): 0 before the first (nothing known), the last value once the session ended."""
+    done = sum(t <= seconds for t in operator_time)      # the cumulative times never decrease
+    return 0.0 if done == 0 else curve[done - 1]
+
+
+def gain_rate(expected_gain: float, expected_duration: float, roi_voxels: int) -> float:
+    """A path's expected gain as a share of the RoI's voxels per second of operator time, as the
+    guided phase's stop rule computes it (session._plan, session/min_gain_rate)."""
+    return expected_gain / roi_voxels / max(expected_duration, 1e-3)
+
+
+def stop_replay(m: dict, min_gain_rate: float) -> dict:
+    """Where the guided phase would have stopped with ``session/min_gain_rate`` = ``min_gain_rate``
+    (1/s), replayed on a session that ran without it: before the first guided path whose planned
+    gain rate is below it. Up to that point the session is the one that would have run, so the
+    replay is exact there; the blurred phase that would follow is not replayed, so "lost" is
+    against the end of the session's own guided phase."""
+    kinds, rates, coverage = m["curve_kind"], m["curve_gain_rate"], m["curve_coverage_reachable"]
+    times = m.get("curve_operator_time")
+    guided_end = next((k for k, kind in enumerate(kinds) if kind == "REFINE"), len(kinds))
+    stop = next((k for k in range(guided_end) if kinds[k] not in UNGUIDED_KINDS and rates[k] is not None
+                 and rates[k] < min_gain_rate), None)
+    actions = guided_end if stop is None else stop
+    return {"stopped": stop is not None, "actions": actions, "coverage_reachable": coverage[actions - 1],
+            "coverage_lost": coverage[guided_end - 1] - coverage[actions - 1],
+            "operator_time": None if times is None else times[actions - 1],
+            "operator_time_saved": None if times is None else times[guided_end - 1] - times[actions - 1]}
+
+
 def session_metrics(summary: dict, snapshots: Sequence[VoxelMap], truth: GroundTruth,
-                    paths: Sequence[np.ndarray] | None, start: np.ndarray) -> dict:
+                    paths: Sequence[np.ndarray] | None, start: np.ndarray,
+                    operator: OperatorTimeConfig = OperatorTimeConfig()) -> dict:
     """Every metric of one session: final map against ground truth, actions, travel, times, and
-    the coverage curves over the number of actions (one snapshot after each completed path, in
-    order). ``paths`` are the suggested paths' poses (None: travel unknown)."""
+    the curves over the number of actions (one snapshot after each completed path, in order).
+    ``paths`` are the suggested paths' poses in the order of summary's path records (None: travel
+    and operator time unknown); operator time is that of ``operator`` over the completed ones."""
     if not snapshots:
         raise ValueError("session_metrics: no voxel map snapshot (no path was completed)")
     final = map_metrics(snapshots[-1], truth)
     curve = [map_metrics(snapshot, truth) for snapshot in snapshots]
     records = summary.get("paths", [])
-    completed = [r for r in records if r.get("completed_at") is not None]
+    done = [i for i, r in enumerate(records) if r.get("completed_at") is not None]
+    completed = [records[i] for i in done]
+    if len(completed) != len(snapshots):
+        raise ValueError(f"session_metrics: {len(completed)} completed paths but {len(snapshots)} map snapshots")
     planning = [float(r.get("planning_time", 0.0)) for r in records if r.get("kind") != "INITIAL"]
+    coverage = [c["coverage_reachable"] for c in curve]
+    operator_time = None
+    if paths is not None:
+        operator_time = np.cumsum(path_operator_times([paths[i] for i in done], start, operator)).tolist()
     return {
         **final,
         "actions": len(completed),
@@ -191,6 +281,8 @@ def session_metrics(summary: dict, snapshots: Sequence[VoxelMap], truth: GroundT
         "completed_by_operator": sum(r.get("completed_by") == "operator" for r in completed),
         "probe_travel": None if paths is None else probe_travel(paths, start),
         "session_time": float(summary.get("duration", 0.0)),
+        "operator_time": None if operator_time is None else operator_time[-1],
+        **level_crossings(coverage, operator_time),
         "planning_time": float(sum(planning)),
         "planning_time_max": float(max(planning, default=0.0)),
         "before_refine": summary.get("before_refine"),
@@ -200,7 +292,12 @@ def session_metrics(summary: dict, snapshots: Sequence[VoxelMap], truth: GroundT
         "dropped_inputs": int(sum(summary.get("dropped_inputs", {}).values())),
         "images_registered": summary.get("images_registered"),
         "map_coverage_reported": summary.get("final_coverage"),
-        "curve_coverage_reachable": [c["coverage_reachable"] for c in curve],
+        "curve_coverage_reachable": coverage,
         "curve_coverage_under_obstacles": [c["coverage_under_obstacles"] for c in curve],
         "curve_known_unreachable": [c["known_unreachable"] for c in curve],
+        "curve_operator_time": operator_time,
+        "curve_kind": [r["kind"] for r in completed],
+        "curve_gain_rate": [None if "expected_duration" not in r else
+                            gain_rate(float(r["expected_gain"]), float(r["expected_duration"]), truth.states.size)
+                            for r in completed],
     }

@@ -88,6 +88,8 @@ def test_stop_rule_table_replays_each_rate():
     records.append(run("guided", 2, [0.6, 0.7, 0.9, 0.95], [40.0, 60.0, 80.0, 100.0], rates=[0.0, 0.003, 0.001, 0.0]))
     assert row(report.stop_rule_table(records), "thesis", "1", "5")[3:6] == ["2/2", "2.5 (2–3)", "70 (60–80)"]
     assert row(report.stop_rule_table(records), "thesis", "1", "10")[3:5] == ["2/2", "2 (2–2)"]
+    assert row(report.stop_rule_table(records + [run("guided", 1, [0.7, 0.9], [30.0, 40.0], rates=[0.0, 0.0001],
+                                                     size=0.002)]), "all", "all", "5")[3:5] == ["3/3", "2 (1–3)"]
     assert "| thesis | 2 | not run |" in table
     old = report.stop_rule_table([run("guided", 1, [0.6, 0.8], [50.0, 60.0])])   # scored before the rates
     assert "| thesis | 1 | not measured |" in old

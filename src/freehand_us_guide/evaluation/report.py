@@ -289,29 +289,41 @@ def random_comparison(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _stop_rows(phantom: str, size: str, runs: list[dict]) -> list[str]:
+    """One row per candidate rate (and 0, no stop) of the stop-rule replay over ``runs``."""
+    lines = []
+    for rate in (0.0,) + STOP_RATES:
+        stops = [stop_replay(m, rate / 6000.0) for m in runs]
+        cells = [phantom, size, "0 (no stop)" if rate == 0.0 else f"{rate:g}",
+                 f"{sum(s['stopped'] for s in stops)}/{len(stops)}",
+                 _spread([s["actions"] for s in stops], 1.0, "{:g}"),
+                 _spread([s["operator_time"] for s in stops], 1.0, "{:.0f}"),
+                 _spread([s["coverage_reachable"] for s in stops], 100.0, "{:.1f}"),
+                 _spread([s["coverage_lost"] for s in stops], 100.0, "{:.2f}"),
+                 _spread([s["operator_time_saved"] for s in stops], 1.0, "{:.0f}")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def stop_rule_table(records: list[dict]) -> str:
     """Guided sessions replayed with each of STOP_RATES as session/min_gain_rate: where guidance
-    would have stopped, against the end of the session's own guided phase (medians over seeds)."""
-    header = ["phantom", "voxel mm", "min_gain_rate %/min", "seeds stopped earlier", "actions", "operator time s",
+    would have stopped, against the end of the session's own guided phase (median (min–max) over
+    seeds), per phantom × voxel size and over every replayable guided run, to choose one rate."""
+    header = ["phantom", "voxel mm", "min_gain_rate %/min", "runs stopped earlier", "actions", "operator time s",
               "coverage of reachable %", "coverage lost (points)", "operator time saved s"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    every = []
     for phantom, size in _cases(records):
         ok, total = _runs(records, phantom, size, "guided")
         replayable = [m for m in ok.values() if "curve_gain_rate" in m]
+        every += replayable
         if not replayable:
             lines.append(f"| {phantom} | {size * 1000:g} | {'not run' if not total else 'not measured'} |"
                          + " |" * (len(header) - 3))
             continue
-        for rate in (0.0,) + STOP_RATES:
-            stops = [stop_replay(m, rate / 6000.0) for m in replayable]
-            cells = [phantom, f"{size * 1000:g}", "0 (no stop)" if rate == 0.0 else f"{rate:g}",
-                     f"{sum(s['stopped'] for s in stops)}/{len(stops)}",
-                     _spread([s["actions"] for s in stops], 1.0, "{:g}"),
-                     _spread([s["operator_time"] for s in stops], 1.0, "{:.0f}"),
-                     _spread([s["coverage_reachable"] for s in stops], 100.0, "{:.1f}"),
-                     _spread([s["coverage_lost"] for s in stops], 100.0, "{:.2f}"),
-                     _spread([s["operator_time_saved"] for s in stops], 1.0, "{:.0f}")]
-            lines.append("| " + " | ".join(cells) + " |")
+        lines += _stop_rows(phantom, f"{size * 1000:g}", replayable)
+    if every:
+        lines += _stop_rows("all", "all", every)
     return "\n".join(lines)
 
 

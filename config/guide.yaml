@@ -38,6 +38,7 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   obstacle_score: -100.0
   continuity_weight: 200.0
   sweep_steps: 15
+  linear_reach: 0.05         # m a linear sweep may run each way, one voxel per step (at least sweep_steps steps)
   fan_step: 0.08726646259971647   # 5°
   max_tilt: 1.0471975511965976    # 60°
   min_gain: 10.0

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
@@ -45,6 +47,7 @@ class PlannerConfig:
     obstacle_score: float = -100.0         # eq. 3.1: a column that meets an obstacle
     continuity_weight: float = 200.0       # score lost per metre away from the previous anchor
     sweep_steps: int = 15                  # steps each way (thesis §5.1.3)
+    linear_reach: float = 0.05             # m a linear sweep may run each way (in voxel steps, at least sweep_steps)
     fan_step: float = math.radians(5.0)
     max_tilt: float = math.radians(60.0)   # beams stay within 30°..150° of the skin (thesis §3.2)
     min_gain: float = 10.0                 # voxels; below this the search ends (thesis §3.3)
@@ -68,6 +71,7 @@ class PlannerConfig:
         check_range("planner/obstacle_score", self.obstacle_score, -1e6, 0.0)
         check_range("planner/continuity_weight", self.continuity_weight, 0.0, 1e6)
         check_range("planner/sweep_steps", self.sweep_steps, 1, 100)
+        check_range("planner/linear_reach", self.linear_reach, 0.0, 1.0)
         check_range("planner/fan_step", self.fan_step, math.radians(0.5), math.radians(30.0))
         check_range("planner/max_tilt", self.max_tilt, 0.0, math.radians(80.0))
         check_range("planner/min_gain", self.min_gain, 0.0, 1e9)
@@ -321,16 +325,24 @@ class Planner:
         # Tilted candidates' tilts: the fan's steps either way, upright apart (yaws cover [0, π)).
         self.tilts = np.concatenate([-steps[::-1], steps]) if config.tilted else np.zeros(0)
         self._templates: dict[tuple[float, bool], tuple[np.ndarray, np.ndarray]] = {}
-        self._seen = np.zeros(0, dtype=np.bool_)
+        self._thread = threading.local()
+        self._worker: ThreadPoolExecutor | None = None
+
+    def _background(self) -> ThreadPoolExecutor:
+        """The planner's one worker thread, started on first use."""
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        return self._worker
 
     def _scratch(self, size: int) -> np.ndarray:
-        """A cleared bool array of ``size`` for marking seen voxels, reused across decisions
-        (clearing it is cheaper than the page faults of a fresh one)."""
-        if self._seen.size != size:
-            self._seen = np.zeros(size, dtype=np.bool_)
+        """A cleared bool array of ``size`` for marking seen voxels, one per thread, reused across
+        decisions (clearing it is cheaper than the page faults of a fresh one)."""
+        seen = getattr(self._thread, "seen", None)
+        if seen is None or seen.size != size:
+            seen = self._thread.seen = np.zeros(size, dtype=np.bool_)
         else:
-            self._seen.fill(False)
-        return self._seen
+            seen.fill(False)
+        return seen
 
     def surface_of(self, voxel_map: VoxelMap) -> Surface:
         if self.surface is not None:
@@ -403,15 +415,22 @@ class Planner:
                    view: _MapView | None = None) -> list[Candidate]:
         """The best upright candidate, and the best tilted one when the planner tilts."""
         view = view or _MapView(self, voxel_map)
-        centres = voxel_map.axis_centers()
-        score, i, j, k = self._best_upright(view, previous, multi_resolution)
-        best = [Candidate(float(centres[0][i]), float(centres[1][j]), float(self.yaws[k]), score)]
+        best = [self._upright_candidate(view, previous, multi_resolution)]
         if self.tilts.size:
-            score, i, j, direction = self._best_tilted(view, previous, multi_resolution)
-            k, m = divmod(direction, self.tilts.size)
-            best.append(Candidate(float(centres[0][i]), float(centres[1][j]), float(self.yaws[k]), score,
-                                  float(self.tilts[m])))
+            best.append(self._tilted_candidate(view, previous, multi_resolution))
         return best
+
+    def _upright_candidate(self, view: _MapView, previous: np.ndarray | None, multi_resolution: bool) -> Candidate:
+        score, i, j, k = self._best_upright(view, previous, multi_resolution)
+        centres = view.map.axis_centers()
+        return Candidate(float(centres[0][i]), float(centres[1][j]), float(self.yaws[k]), score)
+
+    def _tilted_candidate(self, view: _MapView, previous: np.ndarray | None, multi_resolution: bool) -> Candidate:
+        score, i, j, direction = self._best_tilted(view, previous, multi_resolution)
+        k, m = divmod(direction, self.tilts.size)
+        centres = view.map.axis_centers()
+        return Candidate(float(centres[0][i]), float(centres[1][j]), float(self.yaws[k]), score,
+                         float(self.tilts[m]))
 
     def _best_upright(self, view: _MapView, previous: np.ndarray | None,
                       multi_resolution: bool) -> tuple[float, int, int, int]:
@@ -658,6 +677,10 @@ class Planner:
         view = view or _MapView(self, voxel_map)
         steps = np.arange(-cfg.sweep_steps, cfg.sweep_steps + 1)
         if kind == PathKind.LINEAR:
+            # One voxel per step (thesis §5.1.3), as far as linear_reach: 15 one-voxel steps cover
+            # ±15 mm at 1 mm, a fraction of what one hand movement can sweep.
+            reach = max(cfg.sweep_steps, math.ceil(cfg.linear_reach / voxel_map.voxel_size - 1e-9))
+            steps = np.arange(-reach, reach + 1)
             elevation = np.array([-math.sin(anchor.yaw), math.cos(anchor.yaw)])
             xy = np.array([anchor.x, anchor.y]) + steps[:, None] * voxel_map.voxel_size * elevation
             keep = self._in_workspace(xy[:, 0], xy[:, 1])
@@ -694,14 +717,26 @@ class Planner:
         ends is nearer in time."""
         view = _MapView(self, voxel_map)
         previous = None if start_pose is None else np.asarray(start_pose)[:2, 3]
-        # The best image need not anchor the best sweep: both anchors grow both sweeps.
-        options = []
-        for anchor in self.candidates(voxel_map, previous, multi_resolution, view):
+
+        def sweeps(anchor: Candidate) -> list[tuple]:
+            # The best image need not anchor the best sweep: each anchor grows both sweeps.
+            options = []
             for kind in (PathKind.LINEAR, PathKind.FAN):
                 poses, gain = self.sweep(voxel_map, anchor, kind, view)
                 duration, poses = min(((path_duration(p, start_pose, self.operator_time), p)
                                        for p in (poses, poses[::-1])), key=lambda timed: timed[0])
                 options.append((gain / duration, gain, duration, anchor, kind, poses))
+            return options
+
+        tilted = None
+        if self.tilts.size:
+            # The tilted search and its sweeps on a second core (their kernels release the GIL).
+            view.fine                                       # shared by both: built once, first
+            tilted = self._background().submit(
+                lambda: sweeps(self._tilted_candidate(view, previous, multi_resolution)))
+        options = sweeps(self._upright_candidate(view, previous, multi_resolution))
+        if tilted is not None:
+            options += tilted.result()
         _, gain, duration, best, kind, poses = max(options, key=lambda option: option[0])
         if gain < self.config.min_gain:
             return None

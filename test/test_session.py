@@ -257,3 +257,8 @@ def test_achievable_excludes_what_known_obstacles_hide():
     session.update_achievable()
     assert not session.achievable[:, :, :-2].any()
     assert session.remaining_coverage == pytest.approx(session.achievable.sum() / voxel_map.size)
+    # What becomes known after the plan leaves the remaining share at once.
+    before = session.remaining_coverage
+    voxel_map.state[:, :, -1] = voxel_state.BACKGROUND
+    shown = voxel_map.shape[0] * voxel_map.shape[1] / voxel_map.size
+    assert session.remaining_coverage == pytest.approx(before - shown)

@@ -196,8 +196,11 @@ class GuideSession:
 
     @property
     def remaining_coverage(self) -> float:
-        """Share of the RoI's voxels still achievable and unknown at the last plan (NaN before one)."""
-        return float("nan") if self.achievable is None else float(self.achievable.mean())
+        """Share of the RoI's voxels still unknown and achievable as of the last plan (NaN before one):
+        the voxels learnt since drop out at once (1 ms at 1 mm)."""
+        if self.achievable is None:
+            return float("nan")
+        return float(np.count_nonzero(self.achievable & (self.map.state == voxel_state.UNKNOWN)) / self.map.size)
 
     def _plan(self) -> ScanPath | None:
         guided = sum(1 for r in self.records if r.kind != PathKind.INITIAL.name)

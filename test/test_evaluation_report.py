@@ -68,7 +68,9 @@ def test_random_comparison_counts_every_equal_action_count_from_three():
     pairs = report.random_pairs([guided, random])
     assert [p["actions"] for p in pairs] == [3, 4]          # to the shorter session's 4 actions
     cells = row(report.random_comparison([guided, random]), "thesis", "1")
-    assert cells[2:] == ["1", "3–4", "1/2", "-2.00 (1, 4)", "2/2", "+10.00 (1, 3)"]
+    assert cells[2:] == ["1", "3–4", "1/2", "-2.00 (1, 4)", "4 (1)", "2/2", "+10.00 (1, 3)", "none"]
+    more = [run("guided", 2, [0.5, 0.6, 0.7, 0.8]), run("random", 2, [0.5, 0.6, 0.7, 0.8])]   # ties do not lead
+    assert row(report.random_comparison([guided, random] + more), "thesis", "1")[6] == "3 (2); 4 (1, 2)"
     assert "| thesis | 2 | not run |" in report.random_comparison([guided, random])
     goals = report.issue18_goals([guided, random])
     assert "(coverage of reachable; 1 of 60 phantom × voxel × seed pairs run): **not met**; strictly ahead in " \

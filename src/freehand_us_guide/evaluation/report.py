@@ -263,28 +263,42 @@ def random_pairs(records: list[dict]) -> list[dict]:
     return pairs
 
 
+def _behind(rows: list[dict], key: str, most: int = 8) -> str:
+    """The action counts at which guided is not strictly ahead, each with its seeds: 'k (seeds)'."""
+    counts: dict[int, list[int]] = defaultdict(list)
+    for p in rows:
+        if p[key][0] <= p[key][1]:
+            counts[p["actions"]].append(p["seed"])
+    items = [f"{k} ({', '.join(map(str, sorted(seeds)))})" for k, seeds in sorted(counts.items())]
+    if not items:
+        return "none"
+    return "; ".join(items[:most]) + (f"; … {len(items) - most} more" if len(items) > most else "")
+
+
 def random_comparison(records: list[dict]) -> str:
     """Per phantom × voxel size: how many (seed, equal action count) comparisons guided leads
-    strictly, on reachable and on under-obstacle coverage, and its smallest lead."""
+    strictly, on reachable and on under-obstacle coverage, its smallest lead, and the action
+    counts where it does not lead."""
     pairs = random_pairs(records)
     lines = ["| phantom | voxel mm | seeds | action counts | reachable: guided strictly ahead | smallest lead "
-             "(points, seed, k) | under obstacles: guided strictly ahead | smallest lead (points, seed, k) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "(points, seed, k) | k not ahead (seeds) | under obstacles: guided strictly ahead | smallest lead "
+             "(points, seed, k) | k not ahead (seeds) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for phantom, size in _cases(records):
         case = [p for p in pairs if p["phantom"] == phantom and _mm(p["voxel_size"]) == _mm(size)]
         if not case:
-            lines.append(f"| {phantom} | {size * 1000:g} | not run | | | | | |")
+            lines.append(f"| {phantom} | {size * 1000:g} | not run |" + " |" * 7)
             continue
         cells = [phantom, f"{size * 1000:g}", str(len({p["seed"] for p in case})),
                  f"{min(p['actions'] for p in case)}–{max(p['actions'] for p in case)}"]
         for key in ("reachable", "under"):
             rows = [p for p in case if p[key] is not None]
             if not rows:
-                cells += ["no region", "—"]
+                cells += ["no region", "—", "—"]
                 continue
             worst = min(rows, key=lambda p: p[key][0] - p[key][1])
             cells += [f"{sum(p[key][0] > p[key][1] for p in rows)}/{len(rows)}",
-                      f"{100 * (worst[key][0] - worst[key][1]):+.2f} ({worst['seed']}, {worst['actions']})"]
+                      f"{100 * (worst[key][0] - worst[key][1]):+.2f} ({worst['seed']}, {worst['actions']})",
+                      _behind(rows, key)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -127,6 +127,8 @@ class CalculationNode:
         self.images_recovered = 0
         self.last_stamp = rospy.Time(0)
         self.last_pose: np.ndarray | None = None
+        # (path id, time) of a completion seen on the tracker while images stamped before it queue.
+        self.completing: tuple[int, rospy.Time] | None = None
         self.coverage_log: list[tuple[float, float]] = []
         self.latencies: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self.results_written = False
@@ -391,6 +393,7 @@ class CalculationNode:
             if now >= next_pose:
                 self._track_pose()
                 next_pose = now + 0.05
+            self._complete_when_registered()
             self._answer_confirms()
             self._apply_tuning()
             if now >= next_diagnostics:
@@ -522,7 +525,21 @@ class CalculationNode:
             self.last_pose = self.tracking.latest(self.frames.map, self.frames.probe)
         except (tf2_ros.TransformException, InvalidInput):
             return
-        if self.session.observe_pose(self.last_pose):
+        if self.session.observe_pose(self.last_pose) and self.completing is None:
+            self.completing = (self.session.current.id, rospy.Time.now())
+
+    def _complete_when_registered(self) -> None:
+        """A path the tracker saw completed ends once the images stamped before that are registered
+        (or dropped): the map it is scored and planned on then holds the whole path, however far
+        registration lags behind the tracker."""
+        if self.completing is None:
+            return
+        path_id, stamp = self.completing
+        with self.queue_lock:
+            if self.images and self.images[0].message.header.stamp <= stamp:
+                return
+        self.completing = None
+        if self.session.current is not None and self.session.current.id == path_id:
             self._complete("tracking")
 
     # --- the device's image geometry and the automatic region of interest ----------------------

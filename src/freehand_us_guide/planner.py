@@ -100,18 +100,46 @@ class Surface:
     def height(self, x, y) -> np.ndarray:
         """Skin height at map (x, y), metres."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        nx, ny = self.heights.shape
-        if nx == 1 and ny == 1:
+        if self.is_flat:
             return np.full(np.broadcast(x, y).shape, self.heights[0, 0])
+        return self._bilinear(self.heights, x, y)
+
+    @property
+    def is_flat(self) -> bool:
+        return self.heights.size == 1
+
+    @property
+    def top(self) -> float:
+        """The highest skin point, metres."""
+        return float(self.heights.max())
+
+    def _bilinear(self, values: np.ndarray, x, y) -> np.ndarray:
+        """``values`` (one per node) interpolated at map (x, y), the nearest edge beyond the grid."""
+        nx, ny = values.shape
         fx = np.clip((x - self.origin[0]) / self.spacing, 0.0, nx - 1.0)
         fy = np.clip((y - self.origin[1]) / self.spacing, 0.0, ny - 1.0)
         i = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
         j = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
         i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
         wx, wy = fx - i, fy - j
-        h = self.heights
+        h = values
         return ((1 - wx) * (1 - wy) * h[i, j] + wx * (1 - wy) * h[i1, j]
                 + (1 - wx) * wy * h[i, j1] + wx * wy * h[i1, j1])
+
+    def normal(self, x, y) -> np.ndarray:
+        """Upward unit normal (..., 3) at map (x, y). The slopes are central differences at the
+        nodes, interpolated bilinearly: the slope of the bilinear heights jumps at every node (on
+        a 40 mm cylinder sampled every 2 mm, by 2.9°), these change smoothly."""
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        normals = np.zeros(x.shape + (3,))
+        normals[..., 2] = 1.0
+        if self.is_flat:
+            return normals
+        gx, gy = (np.gradient(self.heights, self.spacing, axis=a) if self.heights.shape[a] > 1
+                  else np.zeros_like(self.heights) for a in (0, 1))
+        normals[..., 0] = -self._bilinear(gx, x, y)
+        normals[..., 1] = -self._bilinear(gy, x, y)
+        return normals / np.linalg.norm(normals, axis=-1, keepdims=True)
 
     def tissue_top(self, voxel_map: VoxelMap) -> np.ndarray:
         """Per voxel column (nx, ny): the highest layer iz whose centre is not above the skin
@@ -600,8 +628,11 @@ class Planner:
         poses[:, 0, :3] = np.stack([c, -s * ct, s * st], axis=-1)
         poses[:, 1, :3] = np.stack([s, c * ct, -c * st], axis=-1)
         poses[:, 2, :3] = np.stack([np.zeros_like(c), st, ct], axis=-1)
-        poses[:, :3, 3] = np.stack([x, y, self.surface_of(voxel_map).height(x, y)], axis=-1)
+        surface = self.surface_of(voxel_map)
+        poses[:, :3, 3] = np.stack([x, y, surface.height(x, y)], axis=-1)
         poses[:, 3, 3] = 1.0
+        if not surface.is_flat:      # yaw and tilt are about the local normal: the face lies on the skin
+            poses[:, :3, :3] = normal_frames(surface.normal(x, y)) @ poses[:, :3, :3]
         return poses
 
     def _beam_samples(self, voxel_map: VoxelMap) -> tuple[np.ndarray, np.ndarray]:
@@ -887,6 +918,21 @@ def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel,
                     break
         gains[p] = total
     return gains, count
+
+
+def normal_frames(normals: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) the shortest rotations taking map z onto upward unit ``normals`` (..., 3): the
+    frame in which a probe pose on a curved skin takes its yaw and tilt (Rodrigues, axis z × n)."""
+    n = np.asarray(normals, dtype=float)
+    frames = np.zeros(n.shape[:-1] + (3, 3))
+    scale = 1.0 / (1.0 + n[..., 2])          # the normal of a skin is never downward
+    frames[..., 0, 0] = 1.0 - n[..., 0] ** 2 * scale
+    frames[..., 0, 1] = frames[..., 1, 0] = -n[..., 0] * n[..., 1] * scale
+    frames[..., 1, 1] = 1.0 - n[..., 1] ** 2 * scale
+    frames[..., :, 2] = n
+    frames[..., 2, 0] = -n[..., 0]
+    frames[..., 2, 1] = -n[..., 1]
+    return frames
 
 
 def describe(kind: PathKind, poses: np.ndarray) -> str:

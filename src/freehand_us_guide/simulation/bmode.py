@@ -417,7 +417,7 @@ class BModeSimulator:
         image = np.zeros((geometry.rows, geometry.columns), dtype=np.uint8)
         rotation, translation = probe_pose[:3, :3], probe_pose[:3, 3]
         elements = layout.origins @ rotation.T + translation
-        coupled = elements[:, 2] - layout.lift - self.phantom.surface_z <= config.coupling_gap
+        coupled = coupled_elements(self.phantom, elements, layout.lift, config.coupling_gap)
         if coupled.any():
             directions = layout.directions @ rotation.T
             shape = (len(elements), len(layout.ranges))
@@ -460,14 +460,25 @@ class BModeSimulator:
         pair = pairs.ravel()[hits]
         owner = self._pair_owner[pair]
         cosine = np.empty(hits.size)
+        shapes = self.phantom.shapes
         for shape_index in np.unique(owner):
             chosen = owner == shape_index
-            normals = self.phantom.shapes[shape_index].normal(surface_points[chosen])
+            points = surface_points[chosen]
+            # the last region, above a curved skin, has the skin's normal
+            normals = shapes[shape_index].normal(points) if shape_index < len(shapes) \
+                else self.phantom.skin.normal(points[:, 0], points[:, 1])
             cosine[chosen] = np.abs(np.einsum("ij,ij->i", normals, beam[chosen]))
         lobe = (self._pair_specular[pair] * cosine ** self.config.specular_exponent
                 + self._pair_diffuse[pair] * cosine)
         impulses.ravel()[hits] = incident.ravel()[hits] * self._pair_reflection[pair] * lobe
         return impulses
+
+
+def coupled_elements(phantom: Phantom, elements: np.ndarray, lift: np.ndarray, coupling_gap: float) -> np.ndarray:
+    """Elements (in map, (L, 3)) that touch the skin where they are: at most ``coupling_gap``
+    above the skin height under them (``lift``: their height above the face centre)."""
+    skin = phantom.skin.height(elements[:, 0], elements[:, 1])
+    return elements[:, 2] - lift - skin <= coupling_gap
 
 
 def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
@@ -486,7 +497,7 @@ def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
     rotation, translation = probe_pose[:3, :3], probe_pose[:3, 3]
     seen = np.zeros(voxel_map.shape, dtype=bool)
     elements = layout.origins @ rotation.T + translation
-    coupled = elements[:, 2] - layout.lift - phantom.surface_z <= coupling_gap
+    coupled = coupled_elements(phantom, elements, layout.lift, coupling_gap)
     if not coupled.any():
         return seen
     local = layout.origins[:, None, :] + layout.ranges[None, :, None] * layout.directions[:, None, :]
@@ -498,6 +509,8 @@ def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
     reached = np.ones_like(blocked)
     reached[:, 1:] = np.cumsum(blocked, axis=1)[:, :-1] == 0
     use = reached & in_image & coupled[:, None]
+    if not phantom.skin.is_flat:     # the gel between face and skin shows nothing of the body
+        use &= points[..., 2] <= phantom.skin.height(points[..., 0], points[..., 1])
     flat, inside = voxel_map.index_of(points[use])
     seen.ravel()[flat[inside]] = True
     return seen

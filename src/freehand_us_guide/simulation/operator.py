@@ -11,6 +11,7 @@ from scipy.signal import lfilter
 
 from ..geometry import matrix_from_quaternion, quaternion_from_matrix
 from ..operator_time import move_durations
+from ..planner import Surface, normal_frames
 from ..scan_path import ScanPath
 
 # Time step of the noise processes; poses between steps are interpolated.
@@ -108,8 +109,8 @@ class _NoiseProcess:
             else:
                 keep = np.exp(-_NOISE_STEP / self._tau)
                 kick = self._scale * np.sqrt(1.0 - keep ** 2)
-                if last is None:  # start in the stationary distribution
-                    draws[0] *= self._scale / kick
+                if last is None:  # start in the stationary distribution (none without noise)
+                    draws[0] *= self._scale / kick if kick > 0.0 else 0.0
                     last = np.zeros(self._dims)
                 chunk = lfilter([kick], [1.0, -keep], draws, axis=0, zi=keep * last[None, :])[0]
             self._values = np.concatenate([self._values, chunk])
@@ -126,12 +127,14 @@ class SimulatedOperator:
     """Moves a probe along scan paths like a person following the guidance display.
 
     Poses are probe in map (4×4). ``t`` (s) must not decrease between calls; the noise time
-    axis starts at the first time the operator is asked about.
+    axis starts at the first time the operator is asked about. On a curved ``skin`` the hand keeps
+    the face on it, whatever height the path gives (see ``true_pose``).
     """
 
-    def __init__(self, config: OperatorConfig, seed: int, start_pose: np.ndarray):
+    def __init__(self, config: OperatorConfig, seed: int, start_pose: np.ndarray, skin: Surface | None = None):
         config.validate()
         self.config = config
+        self.skin = None if skin is None or skin.is_flat else skin
         self.seed = int(seed)
         start_pose = np.asarray(start_pose, dtype=float)
         # Planned motion as key frames: time, position, quaternion, lift above the path.
@@ -226,9 +229,33 @@ class SimulatedOperator:
         elapsed = self._elapsed(t)
         pose = self.planned_pose(t)
         wander = self._hand_position.at(elapsed)
-        pose[:3, 3] += [wander[0], wander[1], -abs(self._hand_press.at(elapsed)[0])]
+        press = abs(self._hand_press.at(elapsed)[0])
+        if self.skin is None:
+            pose[:3, 3] += [wander[0], wander[1], -press]
+        else:
+            pose = self._on_skin(pose, wander[:2], self._planned(t)[2] - press)
         pose[:3, :3] = pose[:3, :3] @ rotation_from_vector(self._hand_angle.at(elapsed))
         return pose
+
+    def _on_skin(self, pose: np.ndarray, wander: np.ndarray, lift: float) -> np.ndarray:
+        """The planned pose put on the curved skin at its (x, y) + ``wander``, ``lift`` along the
+        normal: the array (probe x) laid in the tangent plane, the tilt about it the planned beam's
+        angle from the normal about that line; a path planned on this skin keeps its pose."""
+        x, y = pose[0, 3] + wander[0], pose[1, 3] + wander[1]
+        normal = self.skin.normal(x, y)
+        frame = normal_frames(normal)
+        # The planned axes in the frame of the normal: the yaw of the array, the tilt of the beam.
+        local = frame.T @ pose[:3, :3]
+        yaw = np.arctan2(local[1, 0], local[0, 0])
+        c, s = np.cos(yaw), np.sin(yaw)
+        beam = local[:, 2]
+        tilt = np.arctan2(-(beam[0] * -s + beam[1] * c), beam[2])
+        ct, st = np.cos(tilt), np.sin(tilt)
+        rotation = np.array([[c, -s * ct, s * st], [s, c * ct, -c * st], [0.0, st, ct]])  # rot_z(yaw) @ rot_x(tilt)
+        result = np.eye(4)
+        result[:3, :3] = frame @ rotation
+        result[:3, 3] = np.array([x, y, float(self.skin.height(x, y))]) + lift * normal
+        return result
 
     def tracked_pose(self, t: float) -> np.ndarray:
         """What the tracker reports at ``t``: the true pose with jitter and accumulated drift."""

@@ -1,15 +1,17 @@
 """Phantoms made of simple shapes with acoustic materials: what is where, for the B-mode
 renderer and for ground truth (material at a point, true voxel states).
 
-A phantom is a default ``medium`` below a flat skin surface ``surface_z``, a list of shapes
-(later shapes override earlier ones) and the material ``above`` the surface (air). Outside its
-``bounds`` the phantom repeats its boundary: the medium continues sideways and whatever fills
-the bottom layer continues downwards.
+A phantom is a default ``medium`` below the skin, a list of shapes (later shapes override
+earlier ones) and the material ``above`` the skin (air). The skin is flat at ``surface_z``, or a
+curved ``skin`` (the top of a cylinder or an ellipsoid body, or a height map), held as a
+``planner.Surface`` sampled finely. Outside its ``bounds`` the phantom repeats its boundary: the
+medium continues sideways and whatever fills the bottom layer continues downwards.
 """
 from __future__ import annotations
 
+import math
 import pathlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
@@ -18,6 +20,8 @@ import yaml
 from .. import voxel_state
 from ..config import from_mapping
 from ..geometry import rot_x, rot_y, rot_z
+from ..planner import Surface
+from ..validation import check_range
 from ..voxel_map import VoxelMap
 
 STATES = {"background": voxel_state.BACKGROUND, "inclusion": voxel_state.INCLUSION,
@@ -27,6 +31,10 @@ Vector = tuple[float, float, float]
 
 # Points evaluated at once when a shape is voxelised or queried (bounds temporary memory).
 _CHUNK_POINTS = 1 << 20
+# m of a curved skin's region grid above the skin that still holds the tissue below: the coupling
+# gel. A flat skin's grid ends at the skin and a face just above it gathers the top layer; this
+# gives a face on a curved skin the same (at least the renderer's default coupling_gap, 1 mm).
+GEL_THICKNESS = 2.0e-3
 
 
 @dataclass(frozen=True)
@@ -301,6 +309,76 @@ def _shape_spec(spec: dict, section: str, member: bool) -> _ShapeSpec:
     return entry
 
 
+@dataclass(frozen=True, kw_only=True)
+class _CylinderSkinSpec:
+    """The top of a cylindrical body (a forearm): its axis runs horizontally through ``center``
+    along ``axis``; beyond the body's sides the skin stays at the axis height."""
+
+    type: str
+    center: Vector
+    axis: Vector
+    radius: float
+    spacing: float = 5.0e-4
+
+    def heights(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        _check_positive("skin/radius", (self.radius,))
+        axis = np.asarray(self.axis, dtype=float)
+        if abs(axis[2]) > 1e-12 or np.hypot(axis[0], axis[1]) < 1e-12:
+            raise ValueError(f"parameter 'skin/axis' = {list(self.axis)}: a horizontal direction (z = 0)")
+        axis /= np.linalg.norm(axis)
+        across = (x - self.center[0]) * -axis[1] + (y - self.center[1]) * axis[0]
+        return self.center[2] + np.sqrt(np.maximum(self.radius ** 2 - across ** 2, 0.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _EllipsoidSkinSpec:
+    """The top of an axis-aligned ellipsoidal body (a neck, a belly); beyond its outline the skin
+    stays at the centre's height."""
+
+    type: str
+    center: Vector
+    radii: Vector
+    spacing: float = 5.0e-4
+
+    def heights(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        _check_positive("skin/radii", self.radii)
+        inside = 1.0 - ((x - self.center[0]) / self.radii[0]) ** 2 - ((y - self.center[1]) / self.radii[1]) ** 2
+        return self.center[2] + self.radii[2] * np.sqrt(np.maximum(inside, 0.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class _HeightMapSkinSpec:
+    """Heights (m) on a grid: heights[i][j] at x = origin[0] + i·spacing, y = origin[1] + j·spacing."""
+
+    type: str
+    origin: tuple[float, float]
+    spacing: float
+    heights: tuple
+
+
+_SKINS = {"cylinder": _CylinderSkinSpec, "ellipsoid": _EllipsoidSkinSpec, "height_map": _HeightMapSkinSpec}
+
+
+def _skin_surface(spec: Mapping[str, Any], bounds_min: np.ndarray, bounds_max: np.ndarray) -> Surface:
+    """The curved skin of the phantom YAML's ``skin`` section; a cylinder or an ellipsoid is
+    sampled every ``spacing`` over the bounds (at 0.5 mm the bilinear heights of a 40 mm cylinder
+    lie within 1 µm of it: spacing² / (8 radius))."""
+    kind = spec.get("type") if isinstance(spec, Mapping) else None
+    if not isinstance(kind, str) or kind not in _SKINS:
+        raise ValueError(f"parameter 'skin/type' = {kind!r}: one of {', '.join(_SKINS)}")
+    entry = from_mapping(_SKINS[kind], spec, "skin")
+    if isinstance(entry, _HeightMapSkinSpec):
+        check_range("skin/spacing", entry.spacing, 1e-5, 1.0)
+        heights = np.asarray(entry.heights, dtype=float)
+        if heights.ndim != 2 or min(heights.shape) < 2 or not np.isfinite(heights).all():
+            raise ValueError("parameter 'skin/heights': a grid (list of rows) of at least 2 × 2 finite heights, m")
+        return Surface(heights, entry.origin, entry.spacing)
+    check_range("skin/spacing", entry.spacing, 1e-5, 0.01)
+    count = np.ceil((bounds_max[:2] - bounds_min[:2]) / entry.spacing - 1e-9).astype(int) + 1
+    x, y = (bounds_min[a] + np.arange(count[a]) * entry.spacing for a in range(2))
+    return Surface(entry.heights(x[:, None], y[None, :]), tuple(bounds_min[:2]), entry.spacing)
+
+
 @dataclass(frozen=True)
 class _Bounds:
     min: Vector
@@ -312,10 +390,11 @@ class _PhantomSpec:
     """The phantom YAML's top level (see config/phantom_thesis.yaml); materials and shapes are
     checked entry by entry."""
 
-    surface_z: float
     bounds: _Bounds
     medium: str
     materials: dict
+    surface_z: float = math.nan       # m, the flat skin; or
+    skin: dict = field(default_factory=dict)   # a curved one (type cylinder, ellipsoid or height_map)
     shapes: tuple[dict, ...] = ()
     above: str = "air"
     speckle_seed: int = 0
@@ -337,7 +416,9 @@ class Phantom:
 
     def __init__(self, materials: list[Material], medium: str, shapes: list[tuple[str, Shape, str]],
                  surface_z: float, bounds_min, bounds_max, above: str = "air", speckle_seed: int = 0,
-                 name: str = "phantom"):
+                 name: str = "phantom", skin: Surface | None = None):
+        """``skin`` None: flat at ``surface_z``; else ``surface_z`` is ignored and becomes the skin's
+        highest point."""
         self.name = name
         self.materials = tuple(materials)
         for material in self.materials:
@@ -350,14 +431,17 @@ class Phantom:
                 raise ValueError(f"parameter '{key}' = {material!r}: one of the materials {sorted(index)}")
         if len(shapes) > 250:
             raise ValueError(f"parameter 'shapes' (phantom {name!r}): at most 250 shapes, got {len(shapes)}")
-        self.surface_z = float(surface_z)
+        self.skin = Surface.flat(surface_z) if skin is None else skin
+        self.surface_z = self.skin.top
         self.bounds_min = np.asarray(bounds_min, dtype=float)
         self.bounds_max = np.asarray(bounds_max, dtype=float)
         if not np.all(self.bounds_max > self.bounds_min):
             raise ValueError(f"parameter 'bounds/max' = {list(self.bounds_max)}: above bounds/min "
                              f"{list(self.bounds_min)} on every axis")
-        if not self.bounds_min[2] < self.surface_z <= self.bounds_max[2]:
-            raise ValueError(f"parameter 'surface_z' = {self.surface_z}: in (bounds/min z, bounds/max z] = "
+        # a sampled skin's top may round a hair above the bounds it was meant to touch
+        if not self.bounds_min[2] < self.surface_z <= self.bounds_max[2] + (0.0 if self.skin.is_flat else 1e-9):
+            key = "surface_z" if self.skin.is_flat else "skin (its highest point)"
+            raise ValueError(f"parameter '{key}' = {self.surface_z}: in (bounds/min z, bounds/max z] = "
                              f"({self.bounds_min[2]}, {self.bounds_max[2]}]")
         self.speckle_seed = int(speckle_seed)
         self.region_names = ["medium"] + [n for n, _, _ in shapes] + ["above"]
@@ -379,8 +463,15 @@ class Phantom:
         for i, entry in enumerate(layout.shapes):
             shape = _shape_spec(entry, f"shapes/{i}", member=False)
             shapes.append((shape.name or f"shape{i}", shape.build(f"shapes/{i}"), shape.material))
-        return cls(materials, layout.medium, shapes, layout.surface_z, layout.bounds.min, layout.bounds.max,
-                   above=layout.above, speckle_seed=layout.speckle_seed, name=layout.name)
+        flat = not math.isnan(layout.surface_z)
+        if flat == bool(layout.skin):
+            raise ValueError("parameter 'surface_z' / 'skin': give one of them, a flat skin's height (m) or a "
+                             "curved skin")
+        skin = None if flat else _skin_surface(layout.skin, np.asarray(layout.bounds.min, dtype=float),
+                                               np.asarray(layout.bounds.max, dtype=float))
+        return cls(materials, layout.medium, shapes, layout.surface_z if flat else 0.0, layout.bounds.min,
+                   layout.bounds.max, above=layout.above, speckle_seed=layout.speckle_seed, name=layout.name,
+                   skin=skin)
 
     def material_label(self, name: str) -> int:
         """Label of a material by name, to compare with ``material_at``."""
@@ -399,7 +490,8 @@ class Phantom:
                 near = np.flatnonzero(np.all((chunk >= lo) & (chunk <= hi), axis=1))
                 if near.size:
                     out[near[shape.contains(chunk[near])]] = region
-            out[flat[start:start + _CHUNK_POINTS, 2] > self.surface_z] = self.above_region
+            chunk = flat[start:start + _CHUNK_POINTS]
+            out[chunk[:, 2] > self.skin.height(chunk[:, 0], chunk[:, 1])] = self.above_region
         return regions.reshape(points.shape[:-1])
 
     def material_at(self, points: np.ndarray) -> np.ndarray:
@@ -441,12 +533,14 @@ class Phantom:
         return self._volumes[key]
 
     def _voxelise(self, voxel_size: float) -> RegionVolume:
-        # The grid ends at the skin: the renderer treats a thin gap above it as coupling gel.
+        # The grid ends at the skin: the renderer treats a thin gap above it as coupling gel. A
+        # curved skin's grid ends GEL_THICKNESS above its highest point; cells further above the
+        # local skin are the material above.
         top = self.bounds_max.copy()
-        top[2] = self.surface_z
+        top[2] = self.surface_z + (0.0 if self.skin.is_flat else GEL_THICKNESS)
         shape = tuple(int(n) for n in np.ceil((top - self.bounds_min) / voxel_size - 1e-9))
         origin = self.bounds_min.copy()
-        origin[2] = self.surface_z - shape[2] * voxel_size
+        origin[2] = top[2] - shape[2] * voxel_size
         data = np.zeros(shape, dtype=np.uint8)
         centers = [origin[a] + (np.arange(shape[a]) + 0.5) * voxel_size for a in range(3)]
         for region, solid in enumerate(self.shapes, start=1):
@@ -467,6 +561,9 @@ class Phantom:
                 inside = solid.contains(points)
                 block = data[i:i + len(xs), j0:j1, k0:k1]
                 block[inside] = region
+        if not self.skin.is_flat:
+            skin = self.skin.height(centers[0][:, None], centers[1][None, :]) + GEL_THICKNESS
+            data[centers[2][None, None, :] > skin[:, :, None]] = self.above_region
         return RegionVolume(data=data, origin=origin, voxel_size=voxel_size)
 
 

@@ -1,0 +1,131 @@
+"""Curved skin phantoms: the skin in the YAML, air above it, coupling only where an element
+touches it, the simulated operator's probe on it along its normal."""
+import pathlib
+
+import numpy as np
+import pytest
+
+from freehand_us_guide.geometry import rot_x, rot_z, upright_probe_pose
+from freehand_us_guide.planner import normal_frames
+from freehand_us_guide.scan_path import PathKind, ScanPath
+from freehand_us_guide.simulation import BModeSimulator, OperatorConfig, SimulatedOperator, visible_mask
+from freehand_us_guide.simulation.phantom import GEL_THICKNESS, Phantom, load_phantom
+from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
+
+CONFIG = pathlib.Path(__file__).resolve().parents[1] / "config"
+RADIUS, AXIS_Z = 0.04, -0.14
+
+
+@pytest.fixture(scope="module")
+def forearm():
+    return load_phantom(CONFIG / "phantom_forearm.yaml")
+
+
+@pytest.fixture(scope="module")
+def forearm_sim(forearm):
+    return BModeSimulator(forearm)
+
+
+def cylinder_height(x):
+    return AXIS_Z + np.sqrt(RADIUS ** 2 - np.asarray(x) ** 2)
+
+
+def on_skin(phantom, x, y, yaw=0.0, tilt=0.0):
+    pose = np.eye(4)
+    pose[:3, :3] = normal_frames(phantom.skin.normal(x, y)) @ rot_z(yaw) @ rot_x(tilt)
+    pose[:3, 3] = [x, y, float(phantom.skin.height(x, y))]
+    return pose
+
+
+def test_cylinder_skin_heights_normals_and_air_above(forearm):
+    x = np.linspace(-0.035, 0.035, 15)
+    assert np.abs(forearm.skin.height(x, 0.01) - cylinder_height(x)).max() < 1e-6
+    expected = np.stack([x, np.zeros_like(x), cylinder_height(x) - AXIS_Z], axis=1) / RADIUS
+    angle = np.degrees(np.arccos(np.clip(np.sum(forearm.skin.normal(x, 0.01) * expected, axis=1), -1, 1)))
+    assert angle.max() < 0.5
+    assert forearm.surface_z == pytest.approx(-0.10, abs=1e-9)
+    air, tissue = forearm.material_label("air"), forearm.material_label("tissue")
+    points = np.array([[0.03, 0.0, cylinder_height(0.03) + 5e-4], [0.03, 0.0, cylinder_height(0.03) - 5e-4]])
+    assert forearm.material_at(points).tolist() == [air, tissue]
+    assert forearm.material_at(np.array([0.03, 0.0, -0.105])) == air    # below the top, above the side
+
+
+def test_region_grid_reaches_the_skin_top_and_air_above_the_gel(forearm):
+    volume = forearm.region_volume(5e-4)
+    top = volume.origin[2] + volume.data.shape[2] * volume.voxel_size
+    assert forearm.surface_z + GEL_THICKNESS <= top < forearm.surface_z + GEL_THICKNESS + 5e-4
+    index = np.floor((np.array([0.03, 0.0, cylinder_height(0.03) + GEL_THICKNESS + 1e-3]) - volume.origin)
+                     / volume.voxel_size).astype(int)
+    assert volume.data[tuple(index)] == forearm.above_region
+    index[2] -= 4          # 2 mm lower: in the gel, the tissue below continues
+    assert volume.data[tuple(index)] == 0
+
+
+def test_spec_takes_a_flat_or_a_curved_skin_not_both(forearm):
+    spec = {"bounds": {"min": [-0.02, -0.02, -0.14], "max": [0.02, 0.02, -0.10]}, "medium": "agar",
+            "materials": {"agar": {}, "air": {"speed_of_sound": 343, "density": 1.2}}}
+    with pytest.raises(ValueError, match="give one of them"):
+        Phantom.from_dict(spec)
+    with pytest.raises(ValueError, match="give one of them"):
+        ellipsoid = {"type": "ellipsoid", "center": [0, 0, -0.15], "radii": [0.05, 0.05, 0.05]}
+        Phantom.from_dict({**spec, "surface_z": -0.1, "skin": ellipsoid})
+    with pytest.raises(ValueError, match="'skin/axis'"):
+        Phantom.from_dict({**spec, "skin": {"type": "cylinder", "center": [0, 0, -0.14], "axis": [0, 1, 1],
+                                            "radius": 0.04}})
+    with pytest.raises(ValueError, match="'skin/type'"):
+        Phantom.from_dict({**spec, "skin": {"type": "torus"}})
+    heights = [[-0.11, -0.10], [-0.12, -0.11]]
+    phantom = Phantom.from_dict({**spec, "skin": {"type": "height_map", "origin": [-0.02, -0.02],
+                                                  "spacing": 0.04, "heights": heights}})
+    assert phantom.skin.height(0.0, 0.0) == pytest.approx(-0.11)
+    assert phantom.surface_z == pytest.approx(-0.10)
+
+
+def test_elements_couple_only_where_they_touch_the_skin(forearm, forearm_sim):
+    # Across the arm (array along x) a 59 mm flat face touches the 40 mm cylinder over
+    # 2·sqrt(2·r·gap) = 17.9 mm (gap = 1 mm): the columns beyond stay black.
+    image = forearm_sim.render(on_skin(forearm, 0.0, 0.0, yaw=0.0))
+    columns = (image.max(axis=0) > 0).sum() * forearm_sim.geometry.spacing_u
+    assert columns == pytest.approx(2.0 * np.sqrt(2.0 * RADIUS * 1e-3), abs=1.5e-3)
+    # Along the arm the whole face touches it.
+    along = forearm_sim.render(on_skin(forearm, 0.01, 0.0, yaw=np.pi / 2))
+    assert (along.max(axis=0) > 0).all()
+    lifted = on_skin(forearm, 0.01, 0.0, yaw=np.pi / 2)
+    lifted[:3, 3] += 2e-3 * forearm.skin.normal(0.01, 0.0)
+    assert forearm_sim.render(lifted).max() == 0
+
+
+def test_the_visible_mask_follows_coupling_and_stays_below_the_skin(forearm):
+    voxel_map = VoxelMap(RoiConfig(center=(0.0, 0.0, -0.13), size=(0.12, 0.12, 0.06), voxel_size=0.002))
+    across = visible_mask(forearm, voxel_map, on_skin(forearm, 0.0, 0.0, yaw=0.0))
+    xs = voxel_map.axis_centers()[0][np.flatnonzero(across.any(axis=(1, 2)))]
+    assert xs.min() > -0.016 and xs.max() < 0.016          # the 18 mm that touch, beams converging
+    along = visible_mask(forearm, voxel_map, on_skin(forearm, 0.01, 0.0, yaw=np.pi / 2))
+    cx, cy, cz = voxel_map.axis_centers()
+    ix, iy, iz = np.nonzero(along)
+    assert np.all(cz[iz] - 0.001 <= forearm.skin.height(cx[ix], cy[iy]))    # no voxel wholly in the gel
+    assert np.ptp(cy[iy]) > 0.05
+
+
+def test_the_operator_keeps_the_probe_on_the_skin_along_its_normal(forearm):
+    config = OperatorConfig(hand_noise_angle=0.0, hand_noise_press=0.0)
+    poses = np.array([upright_probe_pose(x, 0.0, -0.10, 0.0, 0.2) for x in np.linspace(-0.02, 0.02, 5)])
+    path = ScanPath(id=1, kind=PathKind.LINEAR, poses=poses, anchor=poses[0])
+    operator = SimulatedOperator(config, seed=2, start_pose=poses[0], skin=forearm.skin)
+    operator.follow(path, 0.0)
+    for t in np.linspace(0.0, 8.0, 17):
+        pose = operator.true_pose(t)
+        x, y, z = pose[:3, 3]
+        assert z == pytest.approx(float(forearm.skin.height(x, y)), abs=1e-9)
+        normal = forearm.skin.normal(x, y)
+        assert abs(pose[:3, 0] @ normal) < 1e-9                         # the array lies on the skin
+        elevation = np.cross(normal, pose[:3, 0])
+        tilt = np.arctan2(-pose[:3, 2] @ elevation, pose[:3, 2] @ normal)
+        planned = operator.planned_pose(t)
+        planned_tilt = np.arctan2(-planned[:3, 2] @ elevation, planned[:3, 2] @ normal)
+        assert tilt == pytest.approx(planned_tilt, abs=1e-9)              # the beam as asked, about the array
+    # A pose planned on this skin is kept as it is.
+    start = on_skin(forearm, 0.015, 0.01, yaw=0.3, tilt=-0.25)
+    still = SimulatedOperator(OperatorConfig(hand_noise_angle=0.0, hand_noise_press=0.0, hand_noise_position=0.0),
+                              seed=1, start_pose=start, skin=forearm.skin)
+    assert np.abs(still.true_pose(0.0) - start).max() < 1e-9

@@ -101,6 +101,7 @@
     </node>
     <node pkg="freehand_us_guide" type="operator_node" name="operator_node" output="screen">
       <rosparam file="$(arg simulation_config)" command="load"/>
+      <param name="phantom" type="str" value="$(arg phantom)"/>
       <param name="seed" value="$(arg seed)"/>
     </node>
   </group>

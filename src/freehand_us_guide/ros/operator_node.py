@@ -17,6 +17,7 @@ from freehand_us_guide.srv import ConfirmPath
 
 from ..geometry import invert_pose, upright_probe_pose
 from ..simulation.operator import SimulatedOperator
+from ..simulation.phantom import load_phantom
 from .conversions import InvalidInput, matrix_to_transform, msg_to_scan_path
 from .params import read_config, read_probe_setup
 from .simulation_node import simulation_parameters
@@ -30,7 +31,14 @@ class OperatorNode:
         self.rate = config.tf_rate
         self.confirm_delay = config.confirm_delay
         self.true_frame = config.true_frame
-        self.operator = SimulatedOperator(config.operator, config.seed, upright_probe_pose(*config.start_position, 0.0))
+        # The hand keeps the probe on the phantom's skin where it is curved (a path planned on a flat one too).
+        try:
+            skin = load_phantom(config.phantom).skin if config.phantom else None
+        except (OSError, ValueError) as error:     # simulation_node says the same, naming the key
+            rospy.logfatal(f"{rospy.get_name()}: parameter 'phantom' = {config.phantom!r}: {error}")
+            raise SystemExit(2) from error
+        self.operator = SimulatedOperator(config.operator, config.seed, upright_probe_pose(*config.start_position, 0.0),
+                                          skin=skin)
         self.camera_from_probe = invert_pose(self.probe.camera_to_probe.matrix())
         self.broadcaster = tf2_ros.TransformBroadcaster()
         self.path_id: int | None = None

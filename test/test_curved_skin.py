@@ -129,3 +129,38 @@ def test_the_operator_keeps_the_probe_on_the_skin_along_its_normal(forearm):
     still = SimulatedOperator(OperatorConfig(hand_noise_angle=0.0, hand_noise_press=0.0, hand_noise_position=0.0),
                               seed=1, start_pose=start, skin=forearm.skin)
     assert np.abs(still.true_pose(0.0) - start).max() < 1e-9
+
+
+def test_reachable_set_on_a_curved_skin():
+    """The per-pose marking of a curved skin gives the flat marking's set on a level height map
+    (the ribs phantom: with the planner's 30 yaws and 25 tilts the same 6912 voxels; with these
+    few, 34 more, the samples passing the ribs' edges elsewhere), and holds every voxel an
+    admissible image on the forearm shows."""
+    from freehand_us_guide import reach
+    from freehand_us_guide.evaluation.metrics import obstacle_grid, reachable_voxels
+    from freehand_us_guide.geometry import ImageGeometry
+    from freehand_us_guide.planner import Surface
+    from freehand_us_guide.reach import AdmissiblePoses
+
+    voxel_map = VoxelMap(RoiConfig(center=(0.0, 0.0, -0.13), size=(0.12, 0.12, 0.06), voxel_size=0.005))
+    yaws, tilts = tuple(np.radians([0.0, 36.0, 72.0, 108.0, 144.0])), tuple(np.radians([-30.0, 0.0, 30.0]))
+    poses = AdmissiblePoses((0.0, 0.0), 0.1, yaws, tilts)
+    ribs = load_phantom(CONFIG / "phantom_ribs.yaml")
+    obstacle, origin = obstacle_grid(ribs, 2.5e-4)
+    flat = reach.seen_from_admissible(obstacle, origin, 2.5e-4, voxel_map, ImageGeometry(), poses, -0.10)
+    level = Surface(np.full((3, 3), -0.10), (-0.1, -0.1), 0.1)
+    curved = reach._seen_on_curved_skin(obstacle, origin, 2.5e-4, voxel_map, ImageGeometry(), poses, level, 1e-3)
+    assert flat.sum() > 5000 and not (flat & ~curved).any() and (curved & ~flat).sum() <= 0.01 * flat.sum()
+
+    forearm = load_phantom(CONFIG / "phantom_forearm.yaml")
+    poses = AdmissiblePoses((0.0, 0.0), 0.05, yaws, tilts)
+    reachable = reachable_voxels(forearm, voxel_map, ImageGeometry(), poses)
+    cx, cy, cz = voxel_map.axis_centers()
+    ix, iy, iz = np.nonzero(reachable)
+    assert np.all(cz[iz] - 0.0025 <= forearm.skin.height(cx[ix], cy[iy]))
+    rng = np.random.default_rng(0)
+    shown = np.zeros(voxel_map.shape, dtype=bool)
+    for _ in range(20):
+        x, y = rng.uniform(-0.025, 0.025, 2)
+        shown |= visible_mask(forearm, voxel_map, on_skin(forearm, x, y, rng.choice(yaws), rng.choice(tilts)))
+    assert shown.sum() > 500 and not (shown & ~reachable).any()

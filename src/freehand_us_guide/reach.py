@@ -2,8 +2,10 @@
 
 The admissible poses are the planner's candidate space: the probe face centre anywhere in the
 workspace square on the skin, the planner's yaws, tilts about the contact line in fan steps up to
-the maximum tilt. Each image is seen as ``simulation.bmode.visible_mask`` sees it: a beam reaches
-every voxel up to and including its first obstacle sample, to the image depth. The evaluation
+the maximum tilt (on a curved skin: about the local normal, as ``Planner.surface_poses`` places
+them). Each image is seen as ``simulation.bmode.visible_mask`` sees it: a beam reaches every
+voxel up to and including its first obstacle sample, to the image depth; on a curved skin only
+from elements within the coupling gap of the skin, and nothing above the skin. The evaluation
 marks this set on the phantom's true obstacles (its reachable set); the session marks it on the
 obstacles found so far (what may still be learnt, ``achievable``).
 """
@@ -18,7 +20,7 @@ import numpy as np
 
 from . import voxel_state
 from .geometry import ImageGeometry, rot_x, rot_z
-from .planner import PlannerConfig
+from .planner import PlannerConfig, Surface, normal_frames
 from .voxel_map import VoxelMap
 
 
@@ -101,6 +103,54 @@ def _mark_planes(obstacle, grid_origin, inv_cell, base, along, beam, offsets, lo
                     break
 
 
+@numba.njit(cache=True, nogil=True)
+def _skin_height(heights, origin, inv_spacing, x, y):
+    """``planner.Surface.height`` of a grid of at least 2 × 2 nodes, at one point."""
+    nx, ny = heights.shape
+    fx = min(max((x - origin[0]) * inv_spacing, 0.0), nx - 1.0)
+    fy = min(max((y - origin[1]) * inv_spacing, 0.0), ny - 1.0)
+    i, j = min(int(fx), nx - 2), min(int(fy), ny - 2)
+    wx, wy = fx - i, fy - j
+    return ((1 - wx) * (1 - wy) * heights[i, j] + wx * (1 - wy) * heights[i + 1, j]
+            + (1 - wx) * wy * heights[i, j + 1] + wx * wy * heights[i + 1, j + 1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark_poses(obstacle, grid_origin, inv_cell, centres, along, beam, offsets, step, samples, heights,
+                skin_origin, inv_spacing, coupling_gap, map_origin, inv_voxel, seen):
+    """Mark every voxel a beam of the images at face centres ``centres`` reaches (array along
+    ``along``, beams along ``beam``, one row per centre): elements at ``offsets`` along the
+    array that are within ``coupling_gap`` of the skin; samples ``step`` apart, none above the
+    skin marked, each beam stopping after its first obstacle sample."""
+    gx, gy, gz = obstacle.shape
+    nx, ny, nz = seen.shape
+    bottom = map_origin[2]
+    for p in range(centres.shape[0]):
+        for e in range(offsets.size):
+            px = centres[p, 0] + offsets[e] * along[p, 0]
+            py = centres[p, 1] + offsets[e] * along[p, 1]
+            pz = centres[p, 2] + offsets[e] * along[p, 2]
+            if pz - _skin_height(heights, skin_origin, inv_spacing, px, py) > coupling_gap:
+                continue
+            for r in range(samples):
+                x = px + r * step * beam[p, 0]
+                y = py + r * step * beam[p, 1]
+                z = pz + r * step * beam[p, 2]
+                if z < bottom:
+                    break
+                cx = min(max(int(math.floor((x - grid_origin[0]) * inv_cell)), 0), gx - 1)
+                cy = min(max(int(math.floor((y - grid_origin[1]) * inv_cell)), 0), gy - 1)
+                cz = min(max(int(math.floor((z - grid_origin[2]) * inv_cell)), 0), gz - 1)
+                ix = int(math.floor((x - map_origin[0]) * inv_voxel))
+                iy = int(math.floor((y - map_origin[1]) * inv_voxel))
+                iz = int(math.floor((z - map_origin[2]) * inv_voxel))
+                if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz \
+                        and z <= _skin_height(heights, skin_origin, inv_spacing, x, y):
+                    seen[ix, iy, iz] = True
+                if obstacle[cx, cy, cz]:
+                    break
+
+
 class _Grid(NamedTuple):
     """Where ``seen_from_admissible`` marks: a VoxelMap, or this coarser copy of its grid."""
 
@@ -110,25 +160,33 @@ class _Grid(NamedTuple):
 
 
 def seen_from_admissible(obstacle: np.ndarray, grid_origin: np.ndarray, cell: float, voxel_map: VoxelMap | _Grid,
-                         geometry: ImageGeometry, poses: AdmissiblePoses, skin_z: float) -> np.ndarray:
+                         geometry: ImageGeometry, poses: AdmissiblePoses, skin: float | Surface,
+                         coupling_gap: float = 1.0e-3) -> np.ndarray:
     """Voxels of ``voxel_map``'s grid seen from at least one admissible pose (bool, map shape),
-    with ``obstacle`` (bool grid of ``cell``, corner at ``grid_origin``) stopping the beams.
+    with ``obstacle`` (bool grid of ``cell``, corner at ``grid_origin``) stopping the beams;
+    ``skin`` a flat skin's height or a Surface.
 
-    Linear probes only (every beam runs straight down the probe). For each yaw and tilt the image
-    planes of all face centres in the workspace are swept half a voxel apart across the elevation;
-    the planes of centres along one line of the image form one long plane, sampled half a voxel
-    apart along it and along the beams, as ``visible_mask`` samples a single image.
+    Linear probes only (every beam runs straight down the probe). On a flat skin, for each yaw
+    and tilt the image planes of all face centres in the workspace are swept half a voxel apart
+    across the elevation; the planes of centres along one line of the image form one long plane,
+    sampled half a voxel apart along it and along the beams, as ``visible_mask`` samples a single
+    image. On a curved skin every pose is its own plane: face centres a voxel apart on the skin,
+    elements and samples half a voxel apart, elements more than ``coupling_gap`` above the skin
+    left out.
     """
     if geometry.kind != "linear":
         raise ValueError(f"reachable voxels: image kind {geometry.kind!r} is not supported (linear only)")
     poses.validate()
+    obstacle = np.ascontiguousarray(obstacle, dtype=np.bool_)
+    grid_origin = np.asarray(grid_origin, dtype=float)
+    if isinstance(skin, Surface) and not skin.is_flat:
+        return _seen_on_curved_skin(obstacle, grid_origin, cell, voxel_map, geometry, poses, skin, coupling_gap)
+    skin_z = float(skin.heights[0, 0]) if isinstance(skin, Surface) else float(skin)
     step = voxel_map.voxel_size / 2.0
     samples = int(math.floor(geometry.depth / step + 1e-9)) + 1
     half_width = geometry.width / 2.0
     seen = np.zeros(voxel_map.shape, dtype=np.bool_)
     centre = np.array([poses.workspace_center[0], poses.workspace_center[1], skin_z])
-    obstacle = np.ascontiguousarray(obstacle, dtype=np.bool_)
-    grid_origin = np.asarray(grid_origin, dtype=float)
     for yaw in poses.yaws:
         along = rot_z(yaw)[:, 0]
         across = rot_z(yaw)[:, 1]
@@ -142,6 +200,34 @@ def seen_from_admissible(obstacle: np.ndarray, grid_origin: np.ndarray, cell: fl
             beam = (rot_z(yaw) @ rot_x(tilt))[:, 2] * -1.0
             _mark_planes(obstacle, grid_origin, 1.0 / cell, base, along, beam, offsets, lo, hi, step,
                          samples, voxel_map.origin, 1.0 / voxel_map.voxel_size, seen)
+    return seen
+
+
+def _seen_on_curved_skin(obstacle: np.ndarray, grid_origin: np.ndarray, cell: float, voxel_map: VoxelMap | _Grid,
+                         geometry: ImageGeometry, poses: AdmissiblePoses, skin: Surface,
+                         coupling_gap: float) -> np.ndarray:
+    """``seen_from_admissible`` on a curved skin: one image plane per pose."""
+    step = voxel_map.voxel_size / 2.0
+    samples = int(math.floor(geometry.depth / step + 1e-9)) + 1
+    count = int(math.floor(poses.workspace_size / voxel_map.voxel_size + 1e-9)) + 1
+    ticks = (np.arange(count) - (count - 1) / 2.0) * voxel_map.voxel_size      # centred in the square
+    x, y = (a.ravel() for a in np.meshgrid(poses.workspace_center[0] + ticks, poses.workspace_center[1] + ticks,
+                                           indexing="ij"))
+    centres = np.ascontiguousarray(np.column_stack([x, y, skin.height(x, y)]))
+    frames = normal_frames(skin.normal(x, y))
+    offsets = np.arange(-geometry.width / 2.0, geometry.width / 2.0 + 1e-12, step)
+    seen = np.zeros(voxel_map.shape, dtype=np.bool_)
+    heights = np.ascontiguousarray(skin.heights)
+    if min(heights.shape) < 2:
+        heights = np.ascontiguousarray(np.broadcast_to(skin.heights, (max(2, heights.shape[0]),
+                                                                      max(2, heights.shape[1]))))
+    for yaw in poses.yaws:
+        for tilt in poses.tilts:
+            rotation = frames @ (rot_z(yaw) @ rot_x(tilt))
+            _mark_poses(obstacle, grid_origin, 1.0 / cell, centres, np.ascontiguousarray(rotation[:, :, 0]),
+                        np.ascontiguousarray(-rotation[:, :, 2]), offsets, step, samples, heights,
+                        np.asarray(skin.origin, dtype=float), 1.0 / skin.spacing, coupling_gap,
+                        voxel_map.origin, 1.0 / voxel_map.voxel_size, seen)
     return seen
 
 

@@ -44,7 +44,7 @@ def reachable_voxels(phantom: Phantom, voxel_map: VoxelMap, geometry: ImageGeome
     obstacle material looked up on its region grid of ``obstacle_cell`` (the renderer's)."""
     obstacle, grid_origin = obstacle_grid(phantom, obstacle_cell)
     return reach.seen_from_admissible(obstacle, grid_origin, obstacle_cell, voxel_map, geometry, poses,
-                                      phantom.surface_z)
+                                      phantom.skin)
 
 
 def under_obstacles(states: np.ndarray) -> np.ndarray:

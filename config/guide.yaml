@@ -63,6 +63,14 @@ session:
 speed:                       # scanning-speed feedback on /guide/status and in RViz
   hold: 1.0                  # s a "too fast" warning stays after the last pair of image planes a voxel apart
   max_interval: 0.5          # s; frames further apart in time are a pause, not a fast sweep
+skin:                        # the skin estimate: contact points of in-contact images (+ a depth camera's), docs/planner.md
+  estimate: true             # the planner places candidates on it (false: flat skin at the top of the RoI)
+  depth_camera: false        # also fuse sensor_msgs/PointCloud2 skin points from /guide/skin_surface (map frame)
+  spacing: 0.002             # m between the height map's nodes
+  margin: 0.01               # m the height map reaches beyond the RoI's footprint
+  min_points: 6              # skin points within a node's 3 × 3 cells for its plane fit
+  cloud_weight: 1.0          # weight of a depth-camera point against a contact point
+  contact_min_mean: 1.0      # grey: a darker image column does not touch the skin
 
 node:
   tf_timeout: 0.3            # s an image waits for its pose (after it came and after its stamp) before it is dropped

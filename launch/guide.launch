@@ -89,7 +89,8 @@
         output="screen">
     <rosparam file="$(find freehand_us_guide)/config/scan_plane_estimator.yaml" command="load"/>
     <remap from="inner_surface" to="/guide/inner_surface"/>
-    <remap from="skin_surface" to="/guide/skin_surface"/>
+    <!-- the skin calculation_node fuses from contact points (and a depth camera's /guide/skin_surface) -->
+    <remap from="skin_surface" to="/guide/skin_estimate"/>
     <remap from="estimate_scan_plane" to="/guide/estimate_scan_plane"/>
   </node>
 
@@ -109,7 +110,7 @@
   <node if="$(arg record)" pkg="freehand_us_guide" type="session_recorder" name="session_recorder" output="screen"
         respawn="true" respawn_delay="1">
     <param name="session_dir" type="str" value="$(arg session_dir)"/>
-    <rosparam param="topics" subst_value="true">[$(arg image_topic), /tf, /tf_static, /guide/status, /guide/scan_path, /guide/markers, /guide/inner_surface]</rosparam>
+    <rosparam param="topics" subst_value="true">[$(arg image_topic), /tf, /tf_static, /guide/status, /guide/scan_path, /guide/markers, /guide/inner_surface, /guide/skin_estimate]</rosparam>
   </node>
   <!-- rviz/guide.rviz shows /us/image; the remap makes its image panel follow image_topic. -->
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find freehand_us_guide)/rviz/guide.rviz">

@@ -721,9 +721,10 @@ class Planner:
         best, kind, poses, gain = max(options, key=lambda option: option[3])
         if gain < self.config.min_gain:
             return None
+        normals = self.surface_of(voxel_map).normal(poses[:, 0, 3], poses[:, 1, 3])
         return ScanPath(id=path_id, kind=kind, poses=poses,
                         anchor=self.surface_pose(best.x, best.y, best.yaw, voxel_map, best.tilt),
-                        expected_gain=gain, description=describe(kind, poses))
+                        expected_gain=gain, description=describe(kind, poses, normals))
 
     def initial_scan(self, voxel_map: VoxelMap, path_id: int = 0) -> ScanPath:
         """Parallel linear sweeps along map y that together cover the region of interest."""
@@ -935,16 +936,18 @@ def normal_frames(normals: np.ndarray) -> np.ndarray:
     return frames
 
 
-def describe(kind: PathKind, poses: np.ndarray) -> str:
-    """The next action in the operator's words."""
+def describe(kind: PathKind, poses: np.ndarray, normals: np.ndarray | None = None) -> str:
+    """The next action in the operator's words; tilts from the skin's normals at the poses
+    (``normals``, one per pose; None: a flat skin)."""
+    normals = np.tile([0.0, 0.0, 1.0], (len(poses), 1)) if normals is None else np.asarray(normals, dtype=float)
     if kind == PathKind.FAN:
-        tilts = [math.degrees(tilt_angle(p)) for p in (poses[0], poses[-1])]
+        tilts = [math.degrees(tilt_angle(poses[k], normals[k])) for k in (0, -1)]
         return f"fan sweep: tilt from {tilts[0]:+.0f}° to {tilts[1]:+.0f}° about the contact line"
     if kind == PathKind.LINEAR:
         delta = poses[-1][:3, 3] - poses[0][:3, 3]
         axis = "x" if abs(delta[0]) >= abs(delta[1]) else "y"
         sign = "+" if delta[0 if axis == "x" else 1] >= 0 else "−"
-        tilt = math.degrees(tilt_angle(poses[0]))
+        tilt = math.degrees(tilt_angle(poses[0], normals[0]))
         held = f", probe held tilted {tilt:+.0f}° about the contact line" if round(tilt) else ""
         return f"linear sweep: {np.linalg.norm(delta) * 1000:.0f} mm along {sign}{axis}{held}"
     if kind == PathKind.REFINE:
@@ -952,8 +955,9 @@ def describe(kind: PathKind, poses: np.ndarray) -> str:
     return "initial scan"
 
 
-def tilt_angle(probe_pose: np.ndarray) -> float:
-    """Tilt of the probe about its contact line (its x axis), 0 when upright."""
-    x_axis, z_axis = probe_pose[:3, 0], probe_pose[:3, 2]
-    elevation = np.array([-x_axis[1], x_axis[0], 0.0])
-    return math.atan2(-float(z_axis @ elevation), float(z_axis[2]))
+def tilt_angle(probe_pose: np.ndarray, normal=(0.0, 0.0, 1.0)) -> float:
+    """Tilt of the probe about its contact line (its x axis) from the skin's ``normal`` (map z:
+    a flat skin), 0 when the probe stands along it."""
+    x_axis, z_axis, normal = probe_pose[:3, 0], probe_pose[:3, 2], np.asarray(normal, dtype=float)
+    elevation = np.cross(normal, x_axis)
+    return math.atan2(-float(z_axis @ elevation), float(z_axis @ normal))

@@ -41,10 +41,11 @@ from ..probe import ProbeSetup
 from ..registration import Registrar
 from ..scan_speed import ScanSpeedMonitor
 from ..session import GuideSession, Phase
+from ..skin import SkinEstimate
 from ..summary import write_summary
 from ..voxel_map import RoiConfig, VoxelMap
 from . import markers
-from .conversions import (InvalidInput, diagnostics, image_to_array, labelled_cloud, points_to_cloud,
+from .conversions import (InvalidInput, cloud_to_points, diagnostics, image_to_array, labelled_cloud, points_to_cloud,
                           scan_path_to_msg, scan_path_to_path, scan_plane_estimates)
 from .bag_io import recorded_inputs
 from .params import CalculationNodeConfig, calculation_config, read_config, read_probe_setup
@@ -152,6 +153,10 @@ class CalculationNode:
         self.path_pub = rospy.Publisher("guide/scan_path", ScanPathMsg, queue_size=1, latch=True)
         self.marker_pub = rospy.Publisher("guide/markers", MarkerArray, queue_size=2)
         self.surface_pub = rospy.Publisher("guide/inner_surface", PointCloud2, queue_size=1, latch=True)
+        self.skin_pub = rospy.Publisher("guide/skin_estimate", PointCloud2, queue_size=1, latch=True)
+        self.skin_clouds: collections.deque[np.ndarray] = collections.deque(maxlen=10)
+        if self.config.skin.depth_camera:
+            rospy.Subscriber("guide/skin_surface", PointCloud2, self._on_skin_cloud, queue_size=2, buff_size=2 ** 24)
         self.voxel_map_pub = rospy.Publisher("guide/voxel_map", PointCloud2, queue_size=1)
         self.plan_pub = rospy.Publisher("guide/path", Path, queue_size=1, latch=True)
         self.diagnostics_pub = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=2)
@@ -177,6 +182,8 @@ class CalculationNode:
         self.registrar = Registrar(geometry, self.map)
         self.session = session or GuideSession(self.map, Planner(geometry, planner_config), cfg.session,
                                                clock=rospy.get_time)
+        lo, hi = voxel_map.bounds()
+        self.skin = SkinEstimate(tuple((lo[:2] + hi[:2]) / 2.0), tuple(hi[:2] - lo[:2]), float(hi[2]), cfg.skin)
         self.display = markers.GuideDisplay(self.frames, geometry)
         self.speed = ScanSpeedMonitor(geometry, voxel_map.voxel_size, cfg.speed)
 
@@ -475,6 +482,7 @@ class CalculationNode:
     def _register(self, image: np.ndarray, pose: np.ndarray, stamp: rospy.Time, live: bool = True) -> None:
         self.last_stamp = stamp
         self.registrar.register(self.analyzer.analyze(image), pose)
+        self.skin.add_image(image, pose, self.geometry)      # an image that registers is in contact
         self.images_registered += 1
         if live:
             self.latencies.append((rospy.Time.now() - stamp).to_sec())
@@ -603,10 +611,28 @@ class CalculationNode:
         rospy.loginfo(f"path {path.id} ({path.kind.name}): {path.description}; expected gain "
                       f"{path.expected_gain:.0f} voxels; coverage {100 * self.map.coverage():.1f} %")
 
+    def _use_skin(self) -> None:
+        """Before a plan: the planner's skin is the estimate as it stands, published for the
+        scan-plane estimator and RViz (its fitted nodes)."""
+        if not self.config.skin.estimate:
+            return
+        self.session.planner.surface = self.skin.surface()
+        self.skin_pub.publish(points_to_cloud(self.skin.node_points(), self.frames.map, rospy.Time.now()))
+
+    def _on_skin_cloud(self, message: PointCloud2) -> None:
+        """A depth camera's skin points (map frame); fused before the next plan (the main loop's)."""
+        if message.header.frame_id != self.frames.map:
+            rospy.logwarn_throttle(10.0, f"guide/skin_surface: frame '{message.header.frame_id}', expected "
+                                         f"'{self.frames.map}': ignored")
+            return
+        self.skin_clouds.append(cloud_to_points(message))
+
     def _complete(self, by: str) -> None:
         if self.session.current is None:
             return
         rospy.loginfo(f"path {self.session.current.id} completed ({by})")
+        self._fuse_clouds()
+        self._use_skin()
         self.surface_pub.publish(points_to_cloud(self.map.inclusion_boundary(), self.frames.map, rospy.Time.now()))
         self._save_map(self.session.current.id)
         path = self.session.complete_current(by)
@@ -617,6 +643,10 @@ class CalculationNode:
         elif self.session.phase == Phase.DONE:
             self._finish()
         self._save_state()
+
+    def _fuse_clouds(self) -> None:
+        while self.skin_clouds:
+            self.skin.add_cloud(self.skin_clouds.popleft())
 
     def _start_blurred_phase(self):
         """The session chooses the blurred voxels and makes the REFINE paths; the node asks the

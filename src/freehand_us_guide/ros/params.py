@@ -12,6 +12,7 @@ from ..planner import PlannerConfig
 from ..probe import ProbeSetup
 from ..scan_speed import SpeedConfig
 from ..session import SessionConfig
+from ..skin import SkinConfig
 from ..validation import check_range
 from ..voxel_map import RoiConfig
 
@@ -68,6 +69,7 @@ class CalculationConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     session: SessionConfig = field(default_factory=SessionConfig)
     speed: SpeedConfig = field(default_factory=SpeedConfig)
+    skin: SkinConfig = field(default_factory=SkinConfig)
     node: CalculationNodeConfig = field(default_factory=CalculationNodeConfig)
 
 

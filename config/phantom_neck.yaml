@@ -1,6 +1,6 @@
 # A neck-like body: the skin is the top of an ellipsoid (radii 80 mm across, 200 mm along the
-# neck, 50 mm up; top at z = −0.10 m over x = y = 0, 11 mm lower and 27° steep at x = ±50 mm),
-# over a trachea-like cartilage ring (an obstacle in the middle), thyroid-like lobes either side
+# neck, 50 mm up; top at z = −0.10 m over x = y = 0, 11 mm lower and 27° steep at x = ±50 mm,
+# 13 mm and 28° at the workspace's corners), over a trachea-like cartilage ring (an obstacle in the middle), thyroid-like lobes either side
 # of it (inclusions) and two carotid-like vessels (anechoic, background) outside them. It fits
 # the default RoI and workspace of config/guide.yaml (120 × 120 × 60 mm around [0, 0, −0.13] m,
 # a 100 mm square).

@@ -164,3 +164,15 @@ def test_reachable_set_on_a_curved_skin():
         x, y = rng.uniform(-0.025, 0.025, 2)
         shown |= visible_mask(forearm, voxel_map, on_skin(forearm, x, y, rng.choice(yaws), rng.choice(tilts)))
     assert shown.sum() > 500 and not (shown & ~reachable).any()
+
+
+def test_the_neck_fits_the_default_region_and_workspace():
+    neck = load_phantom(CONFIG / "phantom_neck.yaml")
+    x, y = np.meshgrid(np.linspace(-0.05, 0.05, 21), np.linspace(-0.05, 0.05, 21))
+    height = neck.skin.height(x, y)
+    assert neck.surface_z == pytest.approx(-0.10, abs=1e-9) and height.min() > -0.114   # the RoI spans −0.16..−0.10
+    slope = np.degrees(np.arccos(neck.skin.normal(x, y)[..., 2]))
+    assert slope.max() < 28.5                   # 26.6° at x = ±50 mm, 28.1° at the corners
+    names = {neck.materials[label].name for label in neck.material_at(np.array(
+        [[0.0, 0.0, -0.1115], [0.0, 0.0, -0.122], [-0.022, 0.0, -0.124], [0.038, 0.0, -0.132]]))}
+    assert names == {"cartilage", "air", "thyroid", "blood"}

@@ -68,4 +68,4 @@ class CurvedSessionTest(unittest.TestCase):
 
 if __name__ == "__main__":
     rospy.init_node("check_curved_session")
-    rostest.rosrun("freehand_us_guide", "guide_forearm", CurvedSessionTest)
+    rostest.rosrun("freehand_us_guide", "guide_curved", CurvedSessionTest)

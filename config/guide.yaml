@@ -64,7 +64,7 @@ speed:                       # scanning-speed feedback on /guide/status and in R
   hold: 1.0                  # s a "too fast" warning stays after the last pair of image planes a voxel apart
   max_interval: 0.5          # s; frames further apart in time are a pause, not a fast sweep
 skin:                        # the skin estimate: contact points of in-contact images (+ a depth camera's), docs/planner.md
-  estimate: true             # the planner places candidates on it (false: flat skin at the top of the RoI)
+  estimate: false            # true: the planner places candidates on it (curved bodies); false: flat at the RoI's top
   depth_camera: false        # also fuse sensor_msgs/PointCloud2 skin points from /guide/skin_surface (map frame)
   spacing: 0.002             # m between the height map's nodes
   margin: 0.01               # m the height map reaches beyond the RoI's footprint

@@ -26,7 +26,7 @@ _MOMENTS = 9
 
 @dataclass(frozen=True)
 class SkinConfig:
-    estimate: bool = True           # the planner's skin is the estimate (false: flat at the map's top)
+    estimate: bool = False          # the planner's skin is the estimate (false: flat at the map's top)
     depth_camera: bool = False      # fuse a depth camera's skin points (calculation_node: guide/skin_surface)
     spacing: float = 0.002          # m between the height map's nodes
     margin: float = 0.01            # m the map reaches beyond the region of interest's footprint

@@ -612,11 +612,10 @@ class CalculationNode:
                       f"{path.expected_gain:.0f} voxels; coverage {100 * self.map.coverage():.1f} %")
 
     def _use_skin(self) -> None:
-        """Before a plan: the planner's skin is the estimate as it stands, published for the
-        scan-plane estimator and RViz (its fitted nodes)."""
-        if not self.config.skin.estimate:
-            return
-        self.session.planner.surface = self.skin.surface()
+        """Before a plan: the skin estimate as it stands, for the planner (skin/estimate) and
+        published for the scan-plane estimator and RViz (its fitted nodes)."""
+        if self.config.skin.estimate:
+            self.session.planner.surface = self.skin.surface()
         self.skin_pub.publish(points_to_cloud(self.skin.node_points(), self.frames.map, rospy.Time.now()))
 
     def _on_skin_cloud(self, message: PointCloud2) -> None:

@@ -3,7 +3,7 @@
 # 19 and 23 mm under the skin above them) and a bright inclusion between and below them. Beyond
 # the arm's sides (|x| ≥ 40 mm) the skin stays at the axis height, z = −0.14 m.
 # The skin is 30 mm lower at x = ±40 mm than on top and 38.7° steep at x = ±25 mm, so the guide
-# needs planner/workspace_size 0.05 (test/guide_curved.test); the RoI of config/guide.yaml
+# needs planner/workspace_size 0.05 (config/guide_forearm.yaml); the RoI of config/guide.yaml
 # (120 × 120 × 60 mm around [0, 0, −0.13] m) holds the body's top 60 mm.
 # Material keys and units as in config/phantom_thesis.yaml.
 name: forearm

@@ -46,6 +46,7 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   tilt_coarsest: 0.01        # m, coarsest pooled map of the tilted search
   tilt_keep: [384, 256, 64]  # tilted candidates kept per pooled layer
   priority_margin: 0.003     # m: unknown voxels this near a found inclusion are priority (with those under obstacles)
+  coupling_gap: 0.001        # m: on a curved skin estimate the predicted image leaves out elements further above it
 session:
   coverage_threshold: 1.0   # 1.0: guide until no sweep reveals planner/min_gain voxels (thesis: 0.96)
   strategy: guided           # guided | single_resolution | raster | random | initial_only (baselines)

@@ -102,3 +102,18 @@ def test_no_points_is_a_flat_default_and_a_cloud_point_counts_by_its_weight():
     assert skin.surface().height(0.5, 0.5) == pytest.approx(-0.1125)         # beyond: the nearest node
     with pytest.raises(ValueError, match="'skin/spacing'"):
         SkinConfig(spacing=0.5).validate()
+
+
+def test_predicted_images_leave_out_the_elements_off_the_skin(estimate):
+    """Across the 40 mm arm a flat 59 mm face touches within 1 mm over 2·sqrt(2 r · 1 mm) ≈ 17.9 mm;
+    along it, everywhere; a flat skin touches the whole face."""
+    geometry = ImageGeometry()
+    planner = Planner(geometry, PlannerConfig(workspace_size=0.05), surface=estimate.surface())
+    voxel_map = VoxelMap(RoiConfig(center=(0.0, 0.0, -0.13), size=(0.12, 0.12, 0.06), voxel_size=0.002))
+    offsets = np.linspace(-geometry.width / 2.0, geometry.width / 2.0, 394)
+    across, along = planner.surface_poses([0.0, 0.01], [0.0, 0.0], [0.0, np.pi / 2], voxel_map)[[0, 1]]
+    touching = planner.touching(np.stack([across, along]), offsets, voxel_map)
+    assert np.ptp(offsets[touching[0]]) == pytest.approx(2.0 * np.sqrt(2.0 * RADIUS * 1e-3), abs=1e-3)
+    assert touching[1].all()
+    flat = Planner(geometry, PlannerConfig(), skin_height=-0.1)
+    assert flat.touching(flat.surface_poses([0.0], [0.0], [0.0], voxel_map), offsets, voxel_map).all()

@@ -52,6 +52,7 @@ class PlannerConfig:
     tilt_coarsest: float = 0.01            # m, longest voxel of the tilted search's pooled maps
     tilt_keep: tuple[int, ...] = (384, 256, 64)    # tilted candidates kept per pooled layer, at most
     priority_margin: float = 0.003         # m: unknown voxels this near a found inclusion are priority
+    coupling_gap: float = 0.001            # m: on a curved skin an element further above it images nothing
 
     def validate(self) -> None:
         check_range("planner/workspace_size", self.workspace_size, 1e-3, 1.0)
@@ -75,6 +76,7 @@ class PlannerConfig:
         if not self.tilt_keep or min(self.tilt_keep) < 1:
             raise ValueError(f"parameter 'planner/tilt_keep' = {self.tilt_keep} needs values >= 1")
         check_range("planner/priority_margin", self.priority_margin, 0.0, 0.05)
+        check_range("planner/coupling_gap", self.coupling_gap, 0.0, 0.01)
 
 
 class Surface:
@@ -325,8 +327,9 @@ class _MapView:
         """New-voxel gain of each pose, visiting poses in ``order`` and counting each voxel once."""
         seen = self._planner._scratch(self.map.size)
         fine = self.fine
-        return _march_poses(np.ascontiguousarray(poses, dtype=float), order, offsets, depths, fine.codes, fine.table,
-                            self.map.origin, 1.0 / self.map.voxel_size, seen, found)
+        poses = np.ascontiguousarray(poses, dtype=float)
+        return _march_poses(poses, order, offsets, depths, fine.codes, fine.table, self.map.origin,
+                            1.0 / self.map.voxel_size, self._planner.touching(poses, offsets, self.map), seen, found)
 
 
 class Planner:
@@ -635,6 +638,16 @@ class Planner:
             poses[:, :3, :3] = normal_frames(surface.normal(x, y)) @ poses[:, :3, :3]
         return poses
 
+    def touching(self, poses: np.ndarray, offsets: np.ndarray, voxel_map: VoxelMap) -> np.ndarray:
+        """(poses, offsets) the elements at ``offsets`` along each pose's array that lie within
+        ``coupling_gap`` of the skin: a flat face on a convex skin images only where it touches
+        (on a flat skin, all of them)."""
+        surface = self.surface_of(voxel_map)
+        if surface.is_flat:
+            return np.ones((len(poses), offsets.size), dtype=np.bool_)
+        elements = poses[:, None, :3, 3] + offsets[None, :, None] * poses[:, None, :3, 0]
+        return elements[..., 2] - surface.height(elements[..., 0], elements[..., 1]) <= self.config.coupling_gap
+
     def _beam_samples(self, voxel_map: VoxelMap) -> tuple[np.ndarray, np.ndarray]:
         """Lateral offsets and depths of the samples of a predicted image: half a voxel apart,
         so every voxel a column crosses is hit."""
@@ -876,9 +889,10 @@ def _column_sweep(visible, origin_x, origin_y, inv_voxel, xy, cos_yaw, sin_yaw, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel, seen, found):
+def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel, touching, seen, found):
     """March the image columns of each pose (probe x = lateral, −z = beam) through the map in
-    ``order``; a column stops after its first obstacle voxel (seen, worth nothing). A voxel weighs
+    ``order``; a column stops after its first obstacle voxel (seen, worth nothing), and one whose
+    element does not touch the skin (``touching[pose, column]`` false) sees nothing. A voxel weighs
     ``table[codes[voxel]]``, negative for an obstacle (the full-resolution grid of the tilted
     search: one byte read per sample, where state, priority and skin were three). Returns the
     new weight per pose and how many new voxels were written to ``found`` (when it has room)."""
@@ -889,6 +903,8 @@ def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel,
         pose = poses[p]
         total = 0.0
         for a in range(offsets.size):
+            if not touching[p, a]:
+                continue
             sx = pose[0, 3] + offsets[a] * pose[0, 0] - origin[0]
             sy = pose[1, 3] + offsets[a] * pose[1, 0] - origin[1]
             sz = pose[2, 3] + offsets[a] * pose[2, 0] - origin[2]

@@ -47,6 +47,7 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   tilt_coarsest: 0.01        # m, coarsest pooled map of the tilted search
   tilt_keep: [384, 256, 64]  # tilted candidates kept per pooled layer
   priority_margin: 0.003     # m: unknown voxels this near a found inclusion are priority (with those under obstacles)
+  coupling_gap: 0.001        # m: on a curved skin estimate the predicted image leaves out elements further above it
 session:
   target_coverage: 1.0       # known share of the achievable voxels that ends guidance (1.0: until no sweep
                              # reveals planner/min_gain voxels or min_gain_rate ends it; the thesis: 0.96 of the RoI)
@@ -72,6 +73,14 @@ operator_time:               # the operator guidance plans for: a path's expecte
 speed:                       # scanning-speed feedback on /guide/status and in RViz
   hold: 1.0                  # s a "too fast" warning stays after the last pair of image planes a voxel apart
   max_interval: 0.5          # s; frames further apart in time are a pause, not a fast sweep
+skin:                        # the skin estimate: contact points of in-contact images (+ a depth camera's), docs/planner.md
+  estimate: false            # true: the planner places candidates on it (curved bodies); false: flat at the RoI's top
+  depth_camera: false        # also fuse sensor_msgs/PointCloud2 skin points from /guide/skin_surface (map frame)
+  spacing: 0.002             # m between the height map's nodes
+  margin: 0.01               # m the height map reaches beyond the RoI's footprint
+  min_points: 6              # skin points within a node's 3 × 3 cells for its plane fit
+  cloud_weight: 1.0          # weight of a depth-camera point against a contact point
+  contact_min_mean: 1.0      # grey: a darker image column does not touch the skin
 
 node:
   tf_timeout: 0.3            # s an image waits for its pose (after it came and after its stamp) before it is dropped

@@ -56,6 +56,7 @@ class PlannerConfig:
     tilt_coarsest: float = 0.01            # m, longest voxel of the tilted search's pooled maps
     tilt_keep: tuple[int, ...] = (384, 256, 64)    # tilted candidates kept per pooled layer, at most
     priority_margin: float = 0.003         # m: unknown voxels this near a found inclusion are priority
+    coupling_gap: float = 0.001            # m: on a curved skin an element further above it images nothing
 
     def validate(self) -> None:
         check_range("planner/workspace_size", self.workspace_size, 1e-3, 1.0)
@@ -80,6 +81,7 @@ class PlannerConfig:
         if not self.tilt_keep or min(self.tilt_keep) < 1:
             raise ValueError(f"parameter 'planner/tilt_keep' = {self.tilt_keep} needs values >= 1")
         check_range("planner/priority_margin", self.priority_margin, 0.0, 0.05)
+        check_range("planner/coupling_gap", self.coupling_gap, 0.0, 0.01)
 
 
 class Surface:
@@ -105,18 +107,46 @@ class Surface:
     def height(self, x, y) -> np.ndarray:
         """Skin height at map (x, y), metres."""
         x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-        nx, ny = self.heights.shape
-        if nx == 1 and ny == 1:
+        if self.is_flat:
             return np.full(np.broadcast(x, y).shape, self.heights[0, 0])
+        return self._bilinear(self.heights, x, y)
+
+    @property
+    def is_flat(self) -> bool:
+        return self.heights.size == 1
+
+    @property
+    def top(self) -> float:
+        """The highest skin point, metres."""
+        return float(self.heights.max())
+
+    def _bilinear(self, values: np.ndarray, x, y) -> np.ndarray:
+        """``values`` (one per node) interpolated at map (x, y), the nearest edge beyond the grid."""
+        nx, ny = values.shape
         fx = np.clip((x - self.origin[0]) / self.spacing, 0.0, nx - 1.0)
         fy = np.clip((y - self.origin[1]) / self.spacing, 0.0, ny - 1.0)
         i = np.minimum(fx.astype(np.int64), max(nx - 2, 0))
         j = np.minimum(fy.astype(np.int64), max(ny - 2, 0))
         i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
         wx, wy = fx - i, fy - j
-        h = self.heights
+        h = values
         return ((1 - wx) * (1 - wy) * h[i, j] + wx * (1 - wy) * h[i1, j]
                 + (1 - wx) * wy * h[i, j1] + wx * wy * h[i1, j1])
+
+    def normal(self, x, y) -> np.ndarray:
+        """Upward unit normal (..., 3) at map (x, y). The slopes are central differences at the
+        nodes, interpolated bilinearly: the slope of the bilinear heights jumps at every node (on
+        a 40 mm cylinder sampled every 2 mm, by 2.9°), these change smoothly."""
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        normals = np.zeros(x.shape + (3,))
+        normals[..., 2] = 1.0
+        if self.is_flat:
+            return normals
+        gx, gy = (np.gradient(self.heights, self.spacing, axis=a) if self.heights.shape[a] > 1
+                  else np.zeros_like(self.heights) for a in (0, 1))
+        normals[..., 0] = -self._bilinear(gx, x, y)
+        normals[..., 1] = -self._bilinear(gy, x, y)
+        return normals / np.linalg.norm(normals, axis=-1, keepdims=True)
 
     def tissue_top(self, voxel_map: VoxelMap) -> np.ndarray:
         """Per voxel column (nx, ny): the highest layer iz whose centre is not above the skin
@@ -302,8 +332,9 @@ class _MapView:
         """New-voxel gain of each pose, visiting poses in ``order`` and counting each voxel once."""
         seen = self._planner._scratch(self.map.size)
         fine = self.fine
-        return _march_poses(np.ascontiguousarray(poses, dtype=float), order, offsets, depths, fine.codes, fine.table,
-                            self.map.origin, 1.0 / self.map.voxel_size, seen, found)
+        poses = np.ascontiguousarray(poses, dtype=float)
+        return _march_poses(poses, order, offsets, depths, fine.codes, fine.table, self.map.origin,
+                            1.0 / self.map.voxel_size, self._planner.touching(poses, offsets, self.map), seen, found)
 
 
 class Planner:
@@ -624,9 +655,22 @@ class Planner:
         poses[:, 0, :3] = np.stack([c, -s * ct, s * st], axis=-1)
         poses[:, 1, :3] = np.stack([s, c * ct, -c * st], axis=-1)
         poses[:, 2, :3] = np.stack([np.zeros_like(c), st, ct], axis=-1)
-        poses[:, :3, 3] = np.stack([x, y, self.surface_of(voxel_map).height(x, y)], axis=-1)
+        surface = self.surface_of(voxel_map)
+        poses[:, :3, 3] = np.stack([x, y, surface.height(x, y)], axis=-1)
         poses[:, 3, 3] = 1.0
+        if not surface.is_flat:      # yaw and tilt are about the local normal: the face lies on the skin
+            poses[:, :3, :3] = normal_frames(surface.normal(x, y)) @ poses[:, :3, :3]
         return poses
+
+    def touching(self, poses: np.ndarray, offsets: np.ndarray, voxel_map: VoxelMap) -> np.ndarray:
+        """(poses, offsets) the elements at ``offsets`` along each pose's array that lie within
+        ``coupling_gap`` of the skin: a flat face on a convex skin images only where it touches
+        (on a flat skin, all of them)."""
+        surface = self.surface_of(voxel_map)
+        if surface.is_flat:
+            return np.ones((len(poses), offsets.size), dtype=np.bool_)
+        elements = poses[:, None, :3, 3] + offsets[None, :, None] * poses[:, None, :3, 0]
+        return elements[..., 2] - surface.height(elements[..., 0], elements[..., 1]) <= self.config.coupling_gap
 
     def _beam_samples(self, voxel_map: VoxelMap) -> tuple[np.ndarray, np.ndarray]:
         """Lateral offsets and depths of the samples of a predicted image: half a voxel apart,
@@ -740,9 +784,11 @@ class Planner:
         _, gain, duration, best, kind, poses = max(options, key=lambda option: option[0])
         if gain < self.config.min_gain:
             return None
-        return ScanPath(id=path_id, kind=kind, poses=np.ascontiguousarray(poses),
+        poses = np.ascontiguousarray(poses)
+        normals = self.surface_of(voxel_map).normal(poses[:, 0, 3], poses[:, 1, 3])
+        return ScanPath(id=path_id, kind=kind, poses=poses,
                         anchor=self.surface_pose(best.x, best.y, best.yaw, voxel_map, best.tilt),
-                        expected_gain=gain, description=describe(kind, poses), expected_duration=duration)
+                        expected_gain=gain, description=describe(kind, poses, normals), expected_duration=duration)
 
     def initial_scan(self, voxel_map: VoxelMap, path_id: int = 0) -> ScanPath:
         """Parallel linear sweeps along map y that together cover the region of interest."""
@@ -894,9 +940,10 @@ def _column_sweep(visible, origin_x, origin_y, inv_voxel, xy, cos_yaw, sin_yaw, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel, seen, found):
+def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel, touching, seen, found):
     """March the image columns of each pose (probe x = lateral, −z = beam) through the map in
-    ``order``; a column stops after its first obstacle voxel (seen, worth nothing). A voxel weighs
+    ``order``; a column stops after its first obstacle voxel (seen, worth nothing), and one whose
+    element does not touch the skin (``touching[pose, column]`` false) sees nothing. A voxel weighs
     ``table[codes[voxel]]``, negative for an obstacle (the full-resolution grid of the tilted
     search: one byte read per sample, where state, priority and skin were three). Returns the
     new weight per pose and how many new voxels were written to ``found`` (when it has room)."""
@@ -907,6 +954,8 @@ def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel,
         pose = poses[p]
         total = 0.0
         for a in range(offsets.size):
+            if not touching[p, a]:
+                continue
             sx = pose[0, 3] + offsets[a] * pose[0, 0] - origin[0]
             sy = pose[1, 3] + offsets[a] * pose[1, 0] - origin[1]
             sz = pose[2, 3] + offsets[a] * pose[2, 0] - origin[2]
@@ -939,16 +988,33 @@ def _march_poses(poses, order, offsets, depths, codes, table, origin, inv_voxel,
     return gains, count
 
 
-def describe(kind: PathKind, poses: np.ndarray) -> str:
-    """The next action in the operator's words."""
+def normal_frames(normals: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) the shortest rotations taking map z onto upward unit ``normals`` (..., 3): the
+    frame in which a probe pose on a curved skin takes its yaw and tilt (Rodrigues, axis z × n)."""
+    n = np.asarray(normals, dtype=float)
+    frames = np.zeros(n.shape[:-1] + (3, 3))
+    scale = 1.0 / (1.0 + n[..., 2])          # the normal of a skin is never downward
+    frames[..., 0, 0] = 1.0 - n[..., 0] ** 2 * scale
+    frames[..., 0, 1] = frames[..., 1, 0] = -n[..., 0] * n[..., 1] * scale
+    frames[..., 1, 1] = 1.0 - n[..., 1] ** 2 * scale
+    frames[..., :, 2] = n
+    frames[..., 2, 0] = -n[..., 0]
+    frames[..., 2, 1] = -n[..., 1]
+    return frames
+
+
+def describe(kind: PathKind, poses: np.ndarray, normals: np.ndarray | None = None) -> str:
+    """The next action in the operator's words; tilts from the skin's normals at the poses
+    (``normals``, one per pose; None: a flat skin)."""
+    normals = np.tile([0.0, 0.0, 1.0], (len(poses), 1)) if normals is None else np.asarray(normals, dtype=float)
     if kind == PathKind.FAN:
-        tilts = [math.degrees(tilt_angle(p)) for p in (poses[0], poses[-1])]
+        tilts = [math.degrees(tilt_angle(poses[k], normals[k])) for k in (0, -1)]
         return f"fan sweep: tilt from {tilts[0]:+.0f}° to {tilts[1]:+.0f}° about the contact line"
     if kind == PathKind.LINEAR:
         delta = poses[-1][:3, 3] - poses[0][:3, 3]
         axis = "x" if abs(delta[0]) >= abs(delta[1]) else "y"
         sign = "+" if delta[0 if axis == "x" else 1] >= 0 else "−"
-        tilt = math.degrees(tilt_angle(poses[0]))
+        tilt = math.degrees(tilt_angle(poses[0], normals[0]))
         held = f", probe held tilted {tilt:+.0f}° about the contact line" if round(tilt) else ""
         return f"linear sweep: {np.linalg.norm(delta) * 1000:.0f} mm along {sign}{axis}{held}"
     if kind == PathKind.REFINE:
@@ -956,8 +1022,9 @@ def describe(kind: PathKind, poses: np.ndarray) -> str:
     return "initial scan"
 
 
-def tilt_angle(probe_pose: np.ndarray) -> float:
-    """Tilt of the probe about its contact line (its x axis), 0 when upright."""
-    x_axis, z_axis = probe_pose[:3, 0], probe_pose[:3, 2]
-    elevation = np.array([-x_axis[1], x_axis[0], 0.0])
-    return math.atan2(-float(z_axis @ elevation), float(z_axis[2]))
+def tilt_angle(probe_pose: np.ndarray, normal=(0.0, 0.0, 1.0)) -> float:
+    """Tilt of the probe about its contact line (its x axis) from the skin's ``normal`` (map z:
+    a flat skin), 0 when the probe stands along it."""
+    x_axis, z_axis, normal = probe_pose[:3, 0], probe_pose[:3, 2], np.asarray(normal, dtype=float)
+    elevation = np.cross(normal, x_axis)
+    return math.atan2(-float(z_axis @ elevation), float(z_axis @ normal))

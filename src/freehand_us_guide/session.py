@@ -184,8 +184,8 @@ class GuideSession:
     def update_achievable(self) -> None:
         """The voxels still worth a view: unknown, not given up, and visible from an admissible
         pose past the obstacles found so far (reach.achievable, 50-90 ms at 1 and 2 mm)."""
-        skin = float(self.planner.surface_of(self.map).height(*self.planner.config.workspace_center))
-        seen = reach.achievable(self.map, self.planner.geometry, self._poses, skin, self.config.achievable_cell)
+        seen = reach.achievable(self.map, self.planner.geometry, self._poses, self.planner.surface_of(self.map),
+                                self.config.achievable_cell)
         self.achievable = seen & (self.map.state == voxel_state.UNKNOWN) & ~self.given_up
 
     def coverage_of_achievable(self) -> float:

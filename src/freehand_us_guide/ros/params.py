@@ -13,6 +13,7 @@ from ..planner import PlannerConfig
 from ..probe import ProbeSetup
 from ..scan_speed import SpeedConfig
 from ..session import SessionConfig
+from ..skin import SkinConfig
 from ..validation import check_range
 from ..voxel_map import RoiConfig
 
@@ -70,6 +71,7 @@ class CalculationConfig:
     session: SessionConfig = field(default_factory=SessionConfig)
     operator_time: OperatorTimeConfig = field(default_factory=OperatorTimeConfig)
     speed: SpeedConfig = field(default_factory=SpeedConfig)
+    skin: SkinConfig = field(default_factory=SkinConfig)
     node: CalculationNodeConfig = field(default_factory=CalculationNodeConfig)
 
 

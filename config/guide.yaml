@@ -51,7 +51,8 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
 session:
   target_coverage: 1.0       # known share of the achievable voxels that ends guidance (1.0: until no sweep
                              # reveals planner/min_gain voxels or min_gain_rate ends it; the thesis: 0.96 of the RoI)
-  min_gain_rate: 0.0         # 1/s: end guidance when the best path adds less of the RoI per second of operator time
+  min_gain_rate: 0.00016666666666666666  # 1/s (1 %/min): end guidance when the best path adds less of the RoI per
+                             # second of operator time (chosen from the evaluation, docs/evaluation.md; 0: never)
   achievable_cell: 0.004     # m, block length of the estimate of what is still achievable (status remaining_coverage)
   strategy: guided           # guided | single_resolution | raster | random | initial_only (baselines)
   seed: 0                    # random baseline only

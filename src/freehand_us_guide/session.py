@@ -35,8 +35,10 @@ class SessionConfig:
     # ends it. The thesis stopped at 0.96 of the RoI, a share that obstacles may put out of reach.
     target_coverage: float = 1.0
     # Expected gain of the best path, as a share of the RoI's voxels, per second of the operator's
-    # time (operator_time) below which the guided phase ends (0: never).
-    min_gain_rate: float = 0.0
+    # time (operator_time) below which the guided phase ends (0: never). 1 %/min: replayed on the
+    # evaluation's guided sessions, the largest tried threshold whose coverage loss stayed under
+    # 1.5 points in every cell (docs/evaluation.md, "stop rule replayed").
+    min_gain_rate: float = 0.01 / 60.0
     achievable_cell: float = 0.004       # m, block length of the achievable-voxel estimate (reach.achievable)
     strategy: str = "guided"             # or a baseline: single_resolution, raster, random, initial_only
     seed: int = 0                        # for the random baseline

@@ -153,10 +153,16 @@ def _launch(spec: RunSpec, run_dir: pathlib.Path, config: RunnerConfig) -> tuple
 
     port = free_port()
     env = dict(os.environ, ROS_MASTER_URI=f"http://127.0.0.1:{port}", ROS_HOME=str(run_dir / "ros_home"))
+    # Sessions run without the stop rule: the report replays it at any threshold (stopping only
+    # cuts a session short; the paths before are the same).
+    guide = yaml.safe_load(pathlib.Path(config.guide_config).read_text()) or {}
+    guide.setdefault("session", {})["min_gain_rate"] = 0.0
+    guide_config = run_dir / "guide.yaml"
+    guide_config.write_text(yaml.safe_dump(guide, sort_keys=False))
     command = ["roslaunch", "--wait", "freehand_us_guide", "guide.launch", "rviz:=false",
                f"voxel_size:={spec.voxel_size}", f"results_dir:={run_dir}", f"strategy:={spec.strategy}",
                f"seed:={spec.seed}", f"phantom:={spec.phantom_path}",
-               f"simulation_config:={config.simulation_config}", f"guide_config:={config.guide_config}",
+               f"simulation_config:={config.simulation_config}", f"guide_config:={guide_config}",
                # The evaluation keeps the map snapshots; a recording of every run's images would fill the disk.
                "record:=false", f"sessions:={run_dir / 'sessions'}"]
     log_path = run_dir / "launch.log"

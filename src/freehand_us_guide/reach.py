@@ -83,14 +83,29 @@ def _chords(poses: AdmissiblePoses, yaw: float, offsets: np.ndarray) -> tuple[np
     return lo, hi
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _mark_sample(obstacle, grid_origin, inv_cell, map_origin, inv_voxel, seen, x, y, z, visible):
+    """Mark the voxel holding beam sample (x, y, z) seen (when ``visible``); True when the
+    obstacle grid stops the beam there."""
+    gx, gy, gz = obstacle.shape
+    nx, ny, nz = seen.shape
+    cx = min(max(int(math.floor((x - grid_origin[0]) * inv_cell)), 0), gx - 1)
+    cy = min(max(int(math.floor((y - grid_origin[1]) * inv_cell)), 0), gy - 1)
+    cz = min(max(int(math.floor((z - grid_origin[2]) * inv_cell)), 0), gz - 1)
+    ix = int(math.floor((x - map_origin[0]) * inv_voxel))
+    iy = int(math.floor((y - map_origin[1]) * inv_voxel))
+    iz = int(math.floor((z - map_origin[2]) * inv_voxel))
+    if visible and 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz:
+        seen[ix, iy, iz] = True
+    return obstacle[cx, cy, cz]
+
+
 @numba.njit(cache=True, nogil=True)
 def _mark_planes(obstacle, grid_origin, inv_cell, base, along, beam, offsets, lo, hi, step, samples,
                  map_origin, inv_voxel, seen):
     """Mark every voxel a beam of the image planes reaches. Plane k holds the elements
     base + offsets[k]·across + s·along for s in [lo[k], hi[k]] (every ``step``); each beam takes
     ``samples`` samples ``step`` apart along ``beam`` and stops after its first obstacle sample."""
-    gx, gy, gz = obstacle.shape
-    nx, ny, nz = seen.shape
     bottom = map_origin[2]
     for k in range(offsets.size):
         count = int(math.floor((hi[k] - lo[k]) / step + 1e-9)) + 1
@@ -105,15 +120,7 @@ def _mark_planes(obstacle, grid_origin, inv_cell, base, along, beam, offsets, lo
                 z = pz + r * step * beam[2]
                 if z < bottom:
                     break                      # beams only go down: nothing more in the map
-                cx = min(max(int(math.floor((x - grid_origin[0]) * inv_cell)), 0), gx - 1)
-                cy = min(max(int(math.floor((y - grid_origin[1]) * inv_cell)), 0), gy - 1)
-                cz = min(max(int(math.floor((z - grid_origin[2]) * inv_cell)), 0), gz - 1)
-                ix = int(math.floor((x - map_origin[0]) * inv_voxel))
-                iy = int(math.floor((y - map_origin[1]) * inv_voxel))
-                iz = int(math.floor((z - map_origin[2]) * inv_voxel))
-                if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz:
-                    seen[ix, iy, iz] = True
-                if obstacle[cx, cy, cz]:
+                if _mark_sample(obstacle, grid_origin, inv_cell, map_origin, inv_voxel, seen, x, y, z, True):
                     break
 
 
@@ -136,8 +143,6 @@ def _mark_poses(obstacle, grid_origin, inv_cell, centres, along, beam, offsets, 
     ``along``, beams along ``beam``, one row per centre): elements at ``offsets`` along the
     array that are within ``coupling_gap`` of the skin; samples ``step`` apart, none above the
     skin marked, each beam stopping after its first obstacle sample."""
-    gx, gy, gz = obstacle.shape
-    nx, ny, nz = seen.shape
     bottom = map_origin[2]
     for p in range(centres.shape[0]):
         for e in range(offsets.size):
@@ -152,16 +157,8 @@ def _mark_poses(obstacle, grid_origin, inv_cell, centres, along, beam, offsets, 
                 z = pz + r * step * beam[p, 2]
                 if z < bottom:
                     break
-                cx = min(max(int(math.floor((x - grid_origin[0]) * inv_cell)), 0), gx - 1)
-                cy = min(max(int(math.floor((y - grid_origin[1]) * inv_cell)), 0), gy - 1)
-                cz = min(max(int(math.floor((z - grid_origin[2]) * inv_cell)), 0), gz - 1)
-                ix = int(math.floor((x - map_origin[0]) * inv_voxel))
-                iy = int(math.floor((y - map_origin[1]) * inv_voxel))
-                iz = int(math.floor((z - map_origin[2]) * inv_voxel))
-                if 0 <= ix < nx and 0 <= iy < ny and 0 <= iz < nz \
-                        and z <= _skin_height(heights, skin_origin, inv_spacing, x, y):
-                    seen[ix, iy, iz] = True
-                if obstacle[cx, cy, cz]:
+                below_skin = z <= _skin_height(heights, skin_origin, inv_spacing, x, y)
+                if _mark_sample(obstacle, grid_origin, inv_cell, map_origin, inv_voxel, seen, x, y, z, below_skin):
                     break
 
 

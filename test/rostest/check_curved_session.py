@@ -18,6 +18,8 @@ from freehand_us_guide.msg import GuideStatus
 from freehand_us_guide.ros.conversions import cloud_to_points
 from freehand_us_guide.simulation.phantom import load_phantom
 
+from check_guide_session import wait_for_done
+
 
 class CurvedSessionTest(unittest.TestCase):
     def setUp(self):
@@ -29,14 +31,7 @@ class CurvedSessionTest(unittest.TestCase):
                          queue_size=10)
 
     def test_session_reaches_done_and_covers_the_reachable_voxels(self):
-        deadline = rospy.get_time() + rospy.get_param("~session_timeout")
-        while not rospy.is_shutdown() and rospy.get_time() < deadline:
-            if self.statuses and self.statuses[-1].phase == "DONE":
-                break
-            rospy.sleep(0.5)
-        self.assertTrue(self.statuses, "no /guide/status received")
-        final = self.statuses[-1]
-        self.assertEqual(final.phase, "DONE", f"phase {final.phase} at the time limit, coverage {final.coverage:.3f}")
+        wait_for_done(self, self.statuses)
 
         phantom_path = rospy.get_param("~phantom")
         package = pathlib.Path(rospkg.RosPack().get_path("freehand_us_guide"))

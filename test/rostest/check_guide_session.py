@@ -14,6 +14,19 @@ from freehand_us_guide.io.nrrd import read_nrrd
 from freehand_us_guide.msg import GuideStatus, ScanPath
 
 
+def wait_for_done(test: unittest.TestCase, statuses: list) -> GuideStatus:
+    """The last status once the session is DONE (within ~session_timeout s); fails the test if not."""
+    deadline = rospy.get_time() + rospy.get_param("~session_timeout")
+    while not rospy.is_shutdown() and rospy.get_time() < deadline:
+        if statuses and statuses[-1].phase == "DONE":
+            break
+        rospy.sleep(0.5)
+    test.assertTrue(statuses, "no /guide/status received")
+    final = statuses[-1]
+    test.assertEqual(final.phase, "DONE", f"phase {final.phase} at the time limit, coverage {final.coverage:.3f}")
+    return final
+
+
 class GuideSessionTest(unittest.TestCase):
     def setUp(self):
         self.results = rospy.get_param("~results_dir")
@@ -25,14 +38,7 @@ class GuideSessionTest(unittest.TestCase):
 
     def test_session_reaches_done(self):
         rate = rospy.get_param("~image_rate")
-        deadline = rospy.get_time() + rospy.get_param("~session_timeout")
-        while not rospy.is_shutdown() and rospy.get_time() < deadline:
-            if self.statuses and self.statuses[-1].phase == "DONE":
-                break
-            rospy.sleep(0.5)
-        self.assertTrue(self.statuses, "no /guide/status received")
-        final = self.statuses[-1]
-        self.assertEqual(final.phase, "DONE", f"phase {final.phase} at the time limit, coverage {final.coverage:.3f}")
+        final = wait_for_done(self, self.statuses)
 
         # Images at the configured rate: median interval within 25 % of 1/rate.
         intervals = sorted(b - a for a, b in zip(self.stamps, self.stamps[1:]))

@@ -36,7 +36,11 @@ def node_pid(name: str) -> int:
 
 
 def drops(status: GuideStatus) -> dict:
-    return dict(zip(status.drop_reasons, status.drop_counts))
+    """Dropped images by reason: a refused confirm (stale_confirm) is a service call, not an image
+    (the operator retries a confirm the dead node missed; the respawned node may have completed
+    the path by tracking meanwhile)."""
+    return {reason: count for reason, count in zip(status.drop_reasons, status.drop_counts)
+            if reason != GuideStatus.STALE_CONFIRM}
 
 
 class DurabilityTest(unittest.TestCase):
@@ -123,8 +127,8 @@ class DurabilityTest(unittest.TestCase):
         later = self.wait_for(lambda s: s.last_image_stamp.to_sec() > resumed_stamp + 2.0, 60.0,
                               "registration after the restart")
         sent = self.images_between(before.last_image_stamp.to_sec(), later.last_image_stamp.to_sec())
-        counted = (later.images_registered + sum(later.drop_counts)) - (before.images_registered
-                                                                        + sum(before.drop_counts))
+        counted = (later.images_registered + sum(drops(later).values())
+                   - before.images_registered - sum(drops(before).values()))
         dropped = {k: v - drops(before)[k] for k, v in drops(later).items() if v != drops(before)[k]}
         rospy.loginfo(f"images from {before.last_image_stamp.to_sec():.3f} to {later.last_image_stamp.to_sec():.3f}: "
                       f"{sent} sent, {counted} registered or dropped ({dropped})")

@@ -727,7 +727,10 @@ class Planner:
             steps = np.arange(-reach, reach + 1)
             elevation = np.array([-math.sin(anchor.yaw), math.cos(anchor.yaw)])
             xy = np.array([anchor.x, anchor.y]) + steps[:, None] * voxel_map.voxel_size * elevation
-            keep = self._in_workspace(xy[:, 0], xy[:, 1])
+            # In the workspace and over the region: an automatic region (node/roi_auto) may be
+            # narrower than its square workspace.
+            low, high = voxel_map.bounds()
+            keep = self._in_workspace(xy[:, 0], xy[:, 1]) & np.all((xy >= low[:2]) & (xy <= high[:2]), axis=1)
             anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
             poses = self.surface_poses(xy[keep, 0], xy[keep, 1], anchor.yaw, voxel_map, anchor.tilt)
             if anchor.tilt == 0.0:

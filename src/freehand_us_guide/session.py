@@ -112,14 +112,19 @@ class GuideSession:
         self._poses = reach.AdmissiblePoses.sparse(planner.config)
 
     def _suggest(self, path: ScanPath, planning_time: float) -> ScanPath:
-        if path.expected_duration <= 0.0:
-            path.expected_duration = path_duration(path.poses, self.probe_pose, self.planner.operator_time)
+        self._timed(path)
         self.current = path
         self.progress = PathProgress(path, self.config.completion)
         self.records.append(PathRecord(path.id, path.kind.name, len(path.poses), path.expected_gain,
                                        self.clock(), coverage_at_start=self.map.coverage(),
                                        planning_time=planning_time, expected_duration=path.expected_duration))
         return path
+
+    def _timed(self, path: ScanPath) -> float:
+        """The path's expected operator time, from the probe pose when the strategy gave none."""
+        if path.expected_duration <= 0.0:
+            path.expected_duration = path_duration(path.poses, self.probe_pose, self.planner.operator_time)
+        return path.expected_duration
 
     def _new_id(self) -> int:
         self._next_id += 1
@@ -219,9 +224,7 @@ class GuideSession:
         self.last_planning_time = time.perf_counter() - started
         if path is None:
             return self._stop("no path reveals enough voxels")
-        if path.expected_duration <= 0.0:
-            path.expected_duration = path_duration(path.poses, self.probe_pose, self.planner.operator_time)
-        rate = path.expected_gain / self.map.size / max(path.expected_duration, 1e-3)
+        rate = path.expected_gain / self.map.size / max(self._timed(path), 1e-3)
         if isinstance(self.strategy, Guided) and rate < self.config.min_gain_rate:
             return self._stop(f"the best path would add {100 * 60 * rate:.2f} % of the region per minute "
                               f"(session/min_gain_rate {100 * 60 * self.config.min_gain_rate:.2f} %/min)")

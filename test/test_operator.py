@@ -4,6 +4,7 @@ import pytest
 
 from freehand_us_guide.config import from_mapping
 from freehand_us_guide.geometry import upright_probe_pose
+from freehand_us_guide.planner import Surface
 from freehand_us_guide.scan_path import PathKind, ScanPath, rotation_angle
 from freehand_us_guide.simulation.operator import OperatorConfig, SimulatedOperator
 
@@ -135,3 +136,19 @@ def test_operator_config_validation():
         OperatorConfig(speed=0.0).validate()
     with pytest.raises(ValueError, match="unknown"):
         from_mapping(OperatorConfig, {"patience": 1.0}, "operator")
+
+
+def test_the_hand_keeps_the_face_on_a_flat_skin_whatever_height_the_path_gives():
+    """A REFINE pose the guide put on a skin estimated from drifting tracker poses sat 1.7 mm
+    above the phantom's (blurred_phase rostest, seed 1); followed literally, the face hovered over
+    the 1 mm coupling gap and its images were blank."""
+    still = OperatorConfig(hand_noise_angle=0.0, hand_noise_press=0.0, hand_noise_position=0.0)
+    hovering = upright_probe_pose(0.01, 0.02, SKIN + 0.0017, 0.3, tilt=0.7)
+    operator = SimulatedOperator(still, 1, hovering, skin=Surface.flat(SKIN))
+    pose = operator.true_pose(0.0)
+    assert pose[2, 3] == pytest.approx(SKIN, abs=1e-12)
+    assert np.allclose(pose[:2, 3], hovering[:2, 3]) and np.allclose(pose[:3, :3], hovering[:3, :3])
+    # Without the skin the path's height is kept; pressing goes only into the skin.
+    assert SimulatedOperator(still, 1, hovering).true_pose(0.0)[2, 3] == pytest.approx(SKIN + 0.0017)
+    pressing = SimulatedOperator(OperatorConfig(), 1, hovering, skin=Surface.flat(SKIN))
+    assert all(pressing.true_pose(t)[2, 3] <= SKIN for t in np.arange(0.0, 5.0, 0.1))

@@ -14,7 +14,7 @@ def test_views_along_normal_rejects_oblique_answers():
 def test_group_poses_takes_the_best_supported_pose_first():
     near = [make_pose(rot_x(np.radians(a)), [0.001 * i, 0, -0.1]) for i, a in enumerate((0, 2, 4, 3))]
     far = [make_pose(np.eye(3), [0.04, 0, -0.1])]
-    poses, counts = group_poses(np.array(near + far), max_groups=3)
-    assert counts == [4, 1]
+    poses, members = group_poses(np.array(near + far), max_groups=3)
+    assert [m.tolist() for m in members] == [[0, 1, 2, 3], [4]]
     assert np.linalg.norm(poses[0][:2, 3]) < 0.004 and poses[1][0, 3] == 0.04
     assert group_poses(np.zeros((0, 4, 4)), 3) == ([], [])

@@ -110,6 +110,8 @@ def test_the_blurred_phase_asks_about_sampled_targets_and_keeps_views_along_the_
     # Voxels 2 and 3 (one group: their poses lie within 1 cm) are what remains after the filters.
     assert np.allclose(path.anchor[:3, 3], skin[2]) or np.allclose(path.anchor[:3, 3], skin[3])
     assert path.expected_gain == 2.0 and session.refine_queue == []
+    aimed_at = voxel_map.index_of(chosen[2:4])[0]                  # the voxels the one path serves
+    assert np.flatnonzero(session.refine_aimed).tolist() == sorted(aimed_at.tolist())
     none_valid = GuideSession(voxel_map, Planner(GEOMETRY))
     none_valid.phase = Phase.BLURRED
     assert none_valid.refine_from_estimates(chosen, np.zeros(5, bool), up, skin, poses) is None

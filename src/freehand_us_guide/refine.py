@@ -29,10 +29,11 @@ def views_along_normal(voxels: np.ndarray, inner_normals: np.ndarray, skin_point
 
 
 def group_poses(poses: np.ndarray, max_groups: int, position_tolerance: float = 0.01,
-                angle_tolerance: float = np.radians(15.0)) -> tuple[list[np.ndarray], list[int]]:
+                angle_tolerance: float = np.radians(15.0)) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Greedy grouping: repeatedly take the pose that is close to the most others.
 
-    Returns representative poses and how many blurred voxels each one serves, largest first.
+    Returns representative poses and the indices of the poses (blurred voxels) each one serves,
+    largest group first.
     """
     poses = np.asarray(poses, dtype=float).reshape(-1, 4, 4)
     if len(poses) == 0:
@@ -41,11 +42,11 @@ def group_poses(poses: np.ndarray, max_groups: int, position_tolerance: float = 
     angle = rotation_angle(poses[:, None, :3, :3], poses[None, :, :3, :3])
     close = (distance <= position_tolerance) & (angle <= angle_tolerance)
     remaining = np.ones(len(poses), dtype=bool)
-    chosen, counts = [], []
+    chosen, members = [], []
     while remaining.any() and len(chosen) < max_groups:
         support = (close & remaining[None, :]).sum(axis=1) * remaining
         best = int(np.argmax(support))
         chosen.append(poses[best])
-        counts.append(int(support[best]))
+        members.append(np.flatnonzero(close[best] & remaining))
         remaining &= ~close[best]
-    return chosen, counts
+    return chosen, members

@@ -106,6 +106,7 @@ class GuideSession:
         self.attempts = np.zeros(voxel_map.shape, dtype=np.uint8)
         self.before_refine: dict[str, int] | None = None    # blurred and weak voxels when that phase began
         self.refine_targets: np.ndarray | None = None       # the blurred voxels then
+        self.refine_aimed: np.ndarray | None = None         # those a REFINE path was made for
         self.probe_pose: np.ndarray | None = None            # the last tracked probe pose (4×4)
         self.achievable: np.ndarray | None = None            # voxels still worth a view, at the last plan
         self.stop_reason = ""                                 # why the guided phase ended
@@ -251,9 +252,13 @@ class GuideSession:
         of the surface normal, grouped into at most max_refine_paths poses (the first suggested)."""
         along = refine.views_along_normal(voxels, inner_normals, skin_points, self.config.refine_max_angle)
         valid = np.asarray(valid, dtype=bool) & along
-        groups, counts = refine.group_poses(np.asarray(probe_poses).reshape(-1, 4, 4)[valid],
-                                            self.config.max_refine_paths)
-        return self.start_refine(groups, [float(c) for c in counts])
+        groups, members = refine.group_poses(np.asarray(probe_poses).reshape(-1, 4, 4)[valid],
+                                             self.config.max_refine_paths)
+        served = np.concatenate(members) if members else np.zeros(0, dtype=int)
+        flat, inside = self.map.index_of(np.asarray(voxels, dtype=float).reshape(-1, 3)[valid][served])
+        self.refine_aimed = np.zeros(self.map.shape, dtype=bool)
+        self.refine_aimed.flat[flat[inside]] = True
+        return self.start_refine(groups, [float(len(m)) for m in members])
 
     def start_refine(self, probe_poses: list[np.ndarray], gains: list[float]) -> ScanPath | None:
         """Queue REFINE paths (a short rock about each pose) for the blurred phase; suggest the first.
@@ -294,6 +299,7 @@ class GuideSession:
                 "last_planning_time": self.last_planning_time,
                 "before_refine": None if self.before_refine is None else dict(self.before_refine),
                 "refine_targets": None if self.refine_targets is None else self.refine_targets.copy(),
+                "refine_aimed": None if self.refine_aimed is None else self.refine_aimed.copy(),
                 "strategy": self.config.strategy,
                 "strategy_state": self.strategy.state(),
                 "probe_pose": None if self.probe_pose is None else self.probe_pose.copy(),
@@ -323,6 +329,7 @@ class GuideSession:
         session.last_planning_time = float(state["last_planning_time"])
         session.before_refine = state["before_refine"]
         session.refine_targets = None if state["refine_targets"] is None else np.asarray(state["refine_targets"], bool)
+        session.refine_aimed = None if state.get("refine_aimed") is None else np.asarray(state["refine_aimed"], bool)
         session.strategy.restore(state["strategy_state"])
         session.probe_pose = None if state.get("probe_pose") is None else np.asarray(state["probe_pose"], float)
         session.stop_reason = str(state.get("stop_reason", ""))

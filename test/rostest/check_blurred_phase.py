@@ -3,11 +3,17 @@
 (thesis §4.4).
 
 The session re-aims right after the initial scan (session/max_paths 0), when the upright sweep
-has left inclusion walls seen only at grazing incidence; summary.json says how many blurred
-voxels the phase aimed at and how many of them are still blurred at the end. The map's total
-is not asserted here: with a fifth of the region still unknown, the tilted REFINE views also
-see boundaries for the first time, some at grazing incidence (18 targets, 17 cleared, 58
-blurred at the end in one run; 47 targets, 45 cleared, 4 at the end in another).
+has left inclusion walls seen only at grazing incidence; summary.json says how many voxels were
+blurred when the phase began (targets), how many of them the REFINE paths were made for (aimed),
+and how many of each are still blurred at the end. The map's total is not asserted here: with a
+fifth of the region still unknown, the tilted REFINE views also see boundaries for the first
+time, some at grazing incidence.
+
+Measured with one core kept busy (docs/scan_plane_estimator.md has three idle runs too):
+targets cleared 60/68, 100/120, 19/23, 69/69; aimed 6/12, 14/15, 8/9, 16/16. Before the simulated
+hand kept the face on the skin, REFINE poses on the skin estimated from drifting tracker poses
+hovered up to 1.7 mm above it and imaged nothing: targets 28/85, 26/115, 34/85, 44/108, aimed
+3/24, 1/19, 2/21, 9/24.
 """
 import json
 import os
@@ -46,11 +52,15 @@ class BlurredPhaseTest(unittest.TestCase):
         self.assertGreaterEqual(refine, 1, "no REFINE path: no blurred voxel got a usable scan plane")
         targets, left = summary["refine_targets"], summary["refine_targets_left"]
         before, after = summary["before_refine"]["blurred"], summary["voxel_counts"]["blurred"]
-        rospy.loginfo(f"blurred phase: {refine} REFINE paths; {targets - left} of {targets} targets cleared; "
-                      f"blurred voxels {before} → {after}")
+        aimed, aimed_left = summary["refine_aimed"], summary["refine_aimed_left"]
+        rospy.loginfo(f"blurred phase: {refine} REFINE paths; {targets - left} of {targets} targets cleared, "
+                      f"{aimed - aimed_left} of the {aimed} aimed at; blurred voxels {before} → {after}")
         self.assertGreaterEqual(targets, rospy.get_param("~min_targets"))
         self.assertLessEqual(left, (1.0 - rospy.get_param("~min_cleared_fraction")) * targets,
-                             f"only {targets - left} of {targets} blurred voxels aimed at were cleared")
+                             f"only {targets - left} of the {targets} voxels blurred when the phase began were cleared")
+        self.assertGreater(aimed, 0)
+        self.assertLessEqual(aimed_left, (1.0 - rospy.get_param("~min_aimed_cleared_fraction")) * aimed,
+                             f"only {aimed - aimed_left} of the {aimed} blurred voxels the REFINE paths aimed at were cleared")
         self.assertTrue(self.statuses and self.statuses[-1].phase == "DONE")
 
 

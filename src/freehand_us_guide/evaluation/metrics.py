@@ -288,6 +288,8 @@ def session_metrics(summary: dict, snapshots: Sequence[VoxelMap], truth: GroundT
         "before_refine": summary.get("before_refine"),
         "refine_targets": summary.get("refine_targets"),
         "refine_targets_left": summary.get("refine_targets_left"),
+        "refine_aimed": summary.get("refine_aimed"),
+        "refine_aimed_left": summary.get("refine_aimed_left"),
         "given_up_voxels": summary.get("given_up_voxels"),
         "dropped_inputs": int(sum(summary.get("dropped_inputs", {}).values())),
         "images_registered": summary.get("images_registered"),

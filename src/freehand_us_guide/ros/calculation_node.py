@@ -698,7 +698,7 @@ class CalculationNode:
         if self.config.node.results_dir and not self.results_written:
             # The labelmap first: summary.json's arrival tells a watcher that the session's files are all there.
             os.makedirs(self.config.node.results_dir, exist_ok=True)
-            targets = self.session.refine_targets
+            targets, aimed = self.session.refine_targets, self.session.refine_aimed
             labelmap, colours = export_guidance_labelmap(
                 self.map, os.path.join(self.config.node.results_dir, "guidance"))
             json_path, png_path = write_summary(
@@ -708,6 +708,8 @@ class CalculationNode:
                        "before_refine": self.session.before_refine,
                        "refine_targets": None if targets is None else int(targets.sum()),
                        "refine_targets_left": None if targets is None else int((targets & self.map.blurred).sum()),
+                       "refine_aimed": None if aimed is None else int(aimed.sum()),
+                       "refine_aimed_left": None if aimed is None else int((aimed & self.map.blurred).sum()),
                        "given_up_voxels": int(self.session.given_up.sum()),
                        "stop_reason": self.session.stop_reason})
             self.results_written = True

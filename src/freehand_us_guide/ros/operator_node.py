@@ -31,7 +31,7 @@ class OperatorNode:
         self.rate = config.tf_rate
         self.confirm_delay = config.confirm_delay
         self.true_frame = config.true_frame
-        # The hand keeps the probe on the phantom's skin where it is curved (a path planned on a flat one too).
+        # The hand keeps the probe on the phantom's skin, whatever height the path gives.
         try:
             skin = load_phantom(config.phantom).skin if config.phantom else None
         except (OSError, ValueError) as error:     # simulation_node says the same, naming the key

@@ -127,14 +127,16 @@ class SimulatedOperator:
     """Moves a probe along scan paths like a person following the guidance display.
 
     Poses are probe in map (4×4). ``t`` (s) must not decrease between calls; the noise time
-    axis starts at the first time the operator is asked about. On a curved ``skin`` the hand keeps
-    the face on it, whatever height the path gives (see ``true_pose``).
+    axis starts at the first time the operator is asked about. Given the ``skin`` (flat or
+    curved), the hand keeps the face on it whatever height the path gives (see ``true_pose``):
+    nobody images hovering over the gel, and a pose the guide placed on a skin it estimated from
+    drifting tracker poses can sit millimetres off the true one. Without it, the path's heights.
     """
 
     def __init__(self, config: OperatorConfig, seed: int, start_pose: np.ndarray, skin: Surface | None = None):
         config.validate()
         self.config = config
-        self.skin = None if skin is None or skin.is_flat else skin
+        self.skin = skin
         self.seed = int(seed)
         start_pose = np.asarray(start_pose, dtype=float)
         # Planned motion as key frames: time, position, quaternion, lift above the path.

@@ -629,8 +629,13 @@ class FuzzTest(unittest.TestCase):
         self.assertEqual(status.paths_completed, completed + 1, "paths completed by the burst")
         self.wait_until(lambda: self.status.current_path_id != current, 30.0, "the next path")
         following = self.status.current_path_id
-        for _, answer in answers:
-            self.assertIn(answer.current_path_id, (following,), f"an answer named path {answer.current_path_id}")
+        # A stale id the node took before the winning confirm is answered while the burst's path
+        # is still current (a run where one of the 20 concurrent stale calls got in first named
+        # it); the winner and the 49 repeats come after the completion and name the next path.
+        for path_id, answer in answers:
+            allowed = (following,) if path_id == current else (current, following)
+            self.assertIn(answer.current_path_id, allowed,
+                          f"the answer to a confirm of path {path_id} named path {answer.current_path_id}")
         self.report.setdefault("confirm_bursts", []).append(
             {"path": current, "calls": len(answers), "succeeded": len(won), "next": following,
              "planning_s": round(self.status.last_planning_time, 3)})

@@ -176,3 +176,38 @@ def test_the_neck_fits_the_default_region_and_workspace():
     names = {neck.materials[label].name for label in neck.material_at(np.array(
         [[0.0, 0.0, -0.1115], [0.0, 0.0, -0.122], [-0.022, 0.0, -0.124], [0.038, 0.0, -0.132]]))}
     assert names == {"cartilage", "air", "thyroid", "blood"}
+
+
+def test_a_beam_that_leaves_the_arm_sees_nothing_of_the_bed_beside_it(forearm, forearm_sim):
+    """A probe on the arm, its array along the arm and tilted 60° outward about it: its beams
+    leave the arm through a wedge of air at its side and go on into the bed (skin z = −0.14 m
+    beside the arm). The renderer's image is dark there; visible_mask and the evaluation's
+    reachable set used to mark the bed (258 of the 4924 reachable voxels of the 5 mm forearm
+    ground truth, 233 of them never seen in a closed-loop session)."""
+    from freehand_us_guide import reach
+    geometry = forearm_sim.geometry
+    pose = on_skin(forearm, 0.015, 0.0, yaw=np.pi / 2, tilt=np.radians(-60.0))
+    voxel_map = VoxelMap(RoiConfig(center=(0.0, 0.0, -0.13), size=(0.12, 0.02, 0.06), voxel_size=0.002))
+    cx, _, cz = voxel_map.axis_centers()
+    seen = visible_mask(forearm, voxel_map, pose, geometry)
+    ix, _, iz = np.nonzero(seen)
+    assert seen.sum() > 100 and np.abs(cx[ix]).max() < RADIUS
+    # The image agrees: the analysis finds no signal beside the arm, echoes in it.
+    from freehand_us_guide import voxel_state
+    from freehand_us_guide.config import from_mapping, load_yaml
+    from freehand_us_guide.image_analysis import AnalysisConfig, ImageAnalyzer
+    analysis = from_mapping(AnalysisConfig, load_yaml(str(CONFIG / "guide.yaml"))["analysis"], "analysis")
+    states = ImageAnalyzer(geometry, analysis).analyze(forearm_sim.render(pose)).states
+    v, u = np.mgrid[0:geometry.rows, 0:geometry.columns]
+    world = geometry.pixel_to_probe(u, v) @ pose[:3, :3].T + pose[:3, 3]
+    beside = (np.abs(world[..., 0]) > RADIUS + 0.002) & (world[..., 2] < AXIS_Z - 0.002)
+    inside = world[..., 2] < forearm.skin.height(world[..., 0], world[..., 1]) - 0.002
+    assert beside.sum() > 1000 and inside.sum() > 1000
+    unknown = states == voxel_state.UNKNOWN
+    assert unknown[beside].mean() > 0.95 and unknown[inside & ~beside].mean() < 0.1
+    # The evaluation's reachable set, from this one pose, stops its beams there too.
+    from freehand_us_guide.evaluation.metrics import reachable_voxels
+    reachable = reachable_voxels(forearm, voxel_map, geometry,
+                                 reach.AdmissiblePoses((0.015, 0.0), 1e-3, (np.pi / 2,), (np.radians(-60.0),)))
+    jx, _, _ = np.nonzero(reachable)
+    assert reachable.sum() > 100 and np.abs(cx[jx]).max() < RADIUS

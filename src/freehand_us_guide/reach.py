@@ -142,7 +142,8 @@ def _mark_poses(obstacle, grid_origin, inv_cell, centres, along, beam, offsets, 
     """Mark every voxel a beam of the images at face centres ``centres`` reaches (array along
     ``along``, beams along ``beam``, one row per centre): elements at ``offsets`` along the
     array that are within ``coupling_gap`` of the skin; samples ``step`` apart, none above the
-    skin marked, each beam stopping after its first obstacle sample."""
+    skin marked, each beam stopping after its first obstacle sample or where it leaves the body
+    (air beyond a skin that falls away, as beside an arm, sends nothing back)."""
     bottom = map_origin[2]
     for p in range(centres.shape[0]):
         for e in range(offsets.size):
@@ -151,6 +152,7 @@ def _mark_poses(obstacle, grid_origin, inv_cell, centres, along, beam, offsets, 
             pz = centres[p, 2] + offsets[e] * along[p, 2]
             if pz - _skin_height(heights, skin_origin, inv_spacing, px, py) > coupling_gap:
                 continue
+            entered = False
             for r in range(samples):
                 x = px + r * step * beam[p, 0]
                 y = py + r * step * beam[p, 1]
@@ -158,6 +160,10 @@ def _mark_poses(obstacle, grid_origin, inv_cell, centres, along, beam, offsets, 
                 if z < bottom:
                     break
                 below_skin = z <= _skin_height(heights, skin_origin, inv_spacing, x, y)
+                if below_skin:
+                    entered = True
+                elif entered:
+                    break
                 if _mark_sample(obstacle, grid_origin, inv_cell, map_origin, inv_voxel, seen, x, y, z, below_skin):
                     break
 

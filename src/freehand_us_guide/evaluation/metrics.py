@@ -33,7 +33,7 @@ from ..simulation.phantom import Phantom
 from ..voxel_map import RoiConfig, VoxelMap
 
 # Bump when the reachable-set computation changes, so stale cache files are not reused.
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 # Shares of the reachable voxels whose crossing is reported (actions and operator time to reach them).
 LEVELS = (0.90, 0.95, 0.98)
 # Path kinds the guided phase's stop rule judges (session._plan): not the initial scan, not REFINE.

@@ -485,8 +485,8 @@ def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
                  geometry: ImageGeometry = ImageGeometry(), coupling_gap: float = 1.0e-3) -> np.ndarray:
     """Voxels of the map the image from ``probe_pose`` observes: inside the image footprint and
     reached by a beam before it enters obstacle material (the first obstacle sample counts,
-    its bright top is seen). Nothing is seen without coupling (face > ``coupling_gap`` above
-    the skin). Bool array of ``voxel_map.shape``."""
+    its bright top is seen) or leaves the body. Nothing is seen without coupling (face >
+    ``coupling_gap`` above the skin). Bool array of ``voxel_map.shape``."""
     step = voxel_map.voxel_size / 2.0
     if geometry.kind == "linear":
         count = int(np.ceil(geometry.width / step)) + 1
@@ -509,8 +509,12 @@ def visible_mask(phantom: Phantom, voxel_map: VoxelMap, probe_pose: np.ndarray,
     reached = np.ones_like(blocked)
     reached[:, 1:] = np.cumsum(blocked, axis=1)[:, :-1] == 0
     use = reached & in_image & coupled[:, None]
-    if not phantom.skin.is_flat:     # the gel between face and skin shows nothing of the body
-        use &= points[..., 2] <= phantom.skin.height(points[..., 0], points[..., 1])
+    if not phantom.skin.is_flat:
+        # The gel between face and skin shows nothing of the body; a beam that leaves the body
+        # again (beside an arm, where the skin falls away) meets air and sends nothing back.
+        below = points[..., 2] <= phantom.skin.height(points[..., 0], points[..., 1])
+        left = np.cumsum(~below & (np.cumsum(below, axis=1) > 0), axis=1) > 0
+        use &= below & ~left
     flat, inside = voxel_map.index_of(points[use])
     seen.ravel()[flat[inside]] = True
     return seen

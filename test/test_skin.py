@@ -117,3 +117,20 @@ def test_predicted_images_leave_out_the_elements_off_the_skin(estimate):
     assert touching[1].all()
     flat = Planner(geometry, PlannerConfig(), skin_height=-0.1)
     assert flat.touching(flat.surface_poses([0.0], [0.0], [0.0], voxel_map), offsets, voxel_map).all()
+
+
+def test_beyond_the_touched_skin_the_estimate_falls_away_with_it_but_never_rises(estimate):
+    """Across the arm the probe touched |x| ≤ 26 mm; beyond, the nodes continue the edge's
+    plane down (the arm's sides), staying above the true skin (a tangent plane lies above a
+    convex one), where the nearest node's height had held the air beside the arm for tissue.
+    Along the arm, where the skin is level, the estimate stays level."""
+    heights, fitted = estimate.heights()
+    x = estimate.origin[0] + np.arange(heights.shape[0]) * estimate.config.spacing
+    middle = heights.shape[1] // 2
+    row, touched = heights[:, middle], fitted[:, middle]
+    outside = ~touched & (np.abs(x) < RADIUS)
+    assert outside.sum() >= 6 and touched[np.abs(x) < 0.024].all()
+    assert np.all(row[outside] >= true_height(x[outside]) - 1e-4)
+    edge = row[touched][[0, -1]]
+    assert row[0] < edge[0] - 0.01 and row[-1] < edge[1] - 0.01         # 12 mm down at x = ±40 mm
+    assert np.ptp(heights[np.abs(x) < 0.01]) < 1e-3                      # level along the arm

@@ -5,9 +5,11 @@ While the probe is in contact, each registered image tells where the skin is: th
 face, the image's top row, lies on it wherever its column returns an echo (a black column is an
 element that does not touch). Points go into the cells of a regular grid in map x, y as the
 moments of a weighted plane fit; a node's height is the plane fitted to the points of its
-3 × 3 cells, evaluated at the node. Nodes without enough points take the nearest fitted node's
-height (as ``planner.Surface`` holds its edges beyond the grid); before any point the skin is
-flat at a default height.
+3 × 3 cells, evaluated at the node. Nodes without enough points continue the nearest fitted
+node's plane where it falls away and keep that node's height where it would rise: a body
+curves down beyond where the probe touched (an arm's sides; a tangent plane stays above a
+convex skin), and a skin rising out of sight is not guessed. Before any point the skin is flat
+at a default height.
 """
 from __future__ import annotations
 
@@ -139,7 +141,7 @@ class SkinEstimate:
 
     def heights(self) -> tuple[np.ndarray, np.ndarray]:
         """(heights, fitted): each node's height and whether its own plane fit made it; the
-        others take the nearest fitted node's."""
+        others continue the nearest fitted node's plane, but never above that node."""
         nx, ny = self._moments.shape[:2]
         heights = np.full((nx, ny), self.default_height)
         if self.points == 0:
@@ -153,9 +155,14 @@ class SkinEstimate:
         fitted = w >= self.config.min_points
         if fitted.any():
             rhs = np.stack([wz, wxz, wyz], -1)[fitted]
-            heights[fitted] = np.linalg.solve(normal[fitted], rhs[..., None])[:, 0, 0]
-            nearest = ndimage.distance_transform_edt(~fitted, return_distances=False, return_indices=True)
-            heights = heights[nearest[0], nearest[1]]
+            planes = np.zeros((nx, ny, 3))          # height at the node, slopes along x and y
+            planes[fitted] = np.linalg.solve(normal[fitted], rhs[..., None])[..., 0]
+            i, j = ndimage.distance_transform_edt(~fitted, return_distances=False, return_indices=True)
+            height, slope_x, slope_y = np.moveaxis(planes[i, j], -1, 0)
+            spacing = self.config.spacing
+            extended = height + slope_x * (np.arange(nx)[:, None] - i) * spacing \
+                + slope_y * (np.arange(ny)[None, :] - j) * spacing
+            heights = np.minimum(height, extended)
         return heights, fitted
 
     def surface(self) -> Surface:

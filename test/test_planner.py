@@ -328,6 +328,22 @@ def test_height_map_skin_places_candidates_on_it_and_air_is_no_target():
         assert pose[2, 3] == pytest.approx(float(surface.height(x, y)))
 
 
+def test_a_linear_sweep_on_a_curved_skin_expects_what_its_images_show():
+    """On a curved skin an upright pose stands along the normal and images only where its face
+    touches. Scored by the vertical columns, a 2-pose sweep at the corner of a neck session's
+    workspace expected 16-18 voxels that its images could not show, and was suggested again 29
+    times (it was never counted as tried: the attempts count the images' voxels)."""
+    from freehand_us_guide.planner import Candidate, Surface
+    x = np.linspace(-0.06, 0.06, 25)
+    heights = np.repeat((-0.14 + np.sqrt(0.04 ** 2 - np.clip(x, -0.039, 0.039) ** 2))[:, None], 25, axis=1)
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.005))                      # all unknown
+    planner = Planner(GEOMETRY, PlannerConfig(workspace_size=0.05), surface=Surface(heights, (-0.06, -0.06), 0.005))
+    weights = planner.voxel_weights(voxel_map).reshape(-1)                 # 1 in tissue, 0 in the air
+    for anchor in (Candidate(0.02, 0.0, 0.0, 0.0), Candidate(0.025, -0.02, math.pi / 2, 0.0)):
+        poses, gain = planner.sweep(voxel_map, anchor, PathKind.LINEAR)
+        assert gain == weights[planner.visible_indices(voxel_map, poses)].sum() > 0
+
+
 def test_voxels_above_the_skin_do_not_attract_the_planner():
     surface = sloped_skin()
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))

@@ -715,8 +715,10 @@ class Planner:
               view: _MapView | None = None) -> tuple[np.ndarray, float]:
         """Poses of a trimmed linear or fan sweep around the anchor pose, and their total gain.
 
-        A linear sweep keeps the anchor's tilt (upright: gains from the column pass; tilted: the
-        poses marched); a fan tilts on from the anchor's tilt, both ways up to max_tilt."""
+        A linear sweep keeps the anchor's tilt (upright on a flat skin: gains from the column pass;
+        otherwise the poses marched: on a curved skin an upright pose stands along the normal and
+        images only where it touches, which the vertical columns do not know); a fan tilts on from
+        the anchor's tilt, both ways up to max_tilt."""
         cfg = self.config
         view = view or _MapView(self, voxel_map)
         steps = np.arange(-cfg.sweep_steps, cfg.sweep_steps + 1)
@@ -733,7 +735,7 @@ class Planner:
             keep = self._in_workspace(xy[:, 0], xy[:, 1]) & np.all((xy >= low[:2]) & (xy <= high[:2]), axis=1)
             anchor_index = int(np.flatnonzero(steps[keep] == 0)[0])
             poses = self.surface_poses(xy[keep, 0], xy[keep, 1], anchor.yaw, voxel_map, anchor.tilt)
-            if anchor.tilt == 0.0:
+            if anchor.tilt == 0.0 and self.surface_of(voxel_map).is_flat:
                 gains = self._linear_step_gains(view, xy[keep], anchor.yaw, anchor_index)
             else:
                 gains = self.step_gains(voxel_map, poses, anchor_index, view)

@@ -331,8 +331,8 @@ def test_height_map_skin_places_candidates_on_it_and_air_is_no_target():
 def test_a_linear_sweep_on_a_curved_skin_expects_what_its_images_show():
     """On a curved skin an upright pose stands along the normal and images only where its face
     touches. Scored by the vertical columns, a 2-pose sweep at the corner of a neck session's
-    workspace expected 16-18 voxels that its images could not show, and was suggested again 29
-    times (it was never counted as tried: the attempts count the images' voxels)."""
+    workspace expected 16-18 voxels that its images could not show, and made up 28 of the
+    session's last 30 paths (never counted as tried: the attempts count the images' voxels)."""
     from freehand_us_guide.planner import Candidate, Surface
     x = np.linspace(-0.06, 0.06, 25)
     heights = np.repeat((-0.14 + np.sqrt(0.04 ** 2 - np.clip(x, -0.039, 0.039) ** 2))[:, None], 25, axis=1)

@@ -145,10 +145,30 @@ def test_no_path_when_nothing_is_left():
 def test_initial_scan_covers_the_roi_width():
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
     path = Planner(GEOMETRY).initial_scan(voxel_map)
-    xs = np.unique(np.round(path.poses[:, 0, 3], 4))
+    lanes = np.abs(path.poses[:, 0, 0]) > 0.5                 # yaw 0: images along x, sweeps along y
+    xs = np.unique(np.round(path.poses[lanes, 0, 3], 4))
     assert len(xs) == 3
     assert xs.min() - GEOMETRY.width / 2 <= -0.06 + 0.005 and xs.max() + GEOMETRY.width / 2 >= 0.06 - 0.005
     assert np.allclose(path.poses[:, 2, 3], voxel_map.top_z)
+
+
+def test_initial_scan_reaches_the_region_ends_beyond_the_workspace():
+    """The 120 mm RoI's ends along y lie 10 mm beyond the 100 mm workspace the lanes sweep: one
+    crosswise sweep at each end images along y out past the region's edge, from inside the
+    workspace, over the workspace's x range."""
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.002))
+    planner = Planner(GEOMETRY)
+    path = planner.initial_scan(voxel_map)
+    cross = np.abs(path.poses[:, 1, 0]) > 0.5                 # yaw 90°: images along y
+    ys = np.unique(np.round(path.poses[cross, 1, 3], 4))
+    assert len(ys) == 2 and np.abs(ys).max() <= planner.config.workspace_size / 2
+    assert ys.min() - GEOMETRY.width / 2 <= -0.06 and ys.max() + GEOMETRY.width / 2 >= 0.06
+    assert np.ptp(path.poses[cross, 0, 3]) >= planner.config.workspace_size - voxel_map.voxel_size
+    steps = np.linalg.norm(np.diff(path.poses[:, :2, 3], axis=0), axis=1)
+    assert steps.max() < 0.06                 # from sweep to sweep a short move, never across the workspace
+    # A region inside the workspace's sweep range needs no crosswise sweeps.
+    small = VoxelMap(RoiConfig(size=(0.12, 0.09, 0.06), voxel_size=0.002))
+    assert (np.abs(planner.initial_scan(small).poses[:, 0, 0]) > 0.5).all()
 
 
 def test_config_validation_names_the_parameter():
@@ -290,9 +310,13 @@ def test_fan_sweep_is_trimmed_to_the_tilts_that_add_voxels():
 def test_initial_scan_images_lie_on_voxel_row_centres():
     voxel_map = VoxelMap(RoiConfig(voxel_size=0.001))
     path = Planner(GEOMETRY).initial_scan(voxel_map)
-    rows = (path.poses[:, 1, 3] + 0.06) / 0.001
+    lanes = np.abs(path.poses[:, 0, 0]) > 0.5
+    rows = (path.poses[lanes, 1, 3] + 0.06) / 0.001
     np.testing.assert_allclose(rows % 1.0, 0.5, atol=1e-6)
     assert len(np.unique(np.floor(rows))) == 100          # every row of the 100 mm workspace, once per lane
+    columns = (path.poses[~lanes, 0, 3] + 0.06) / 0.001   # the crosswise sweeps: one image per column
+    np.testing.assert_allclose(columns % 1.0, 0.5, atol=1e-6)
+    assert len(columns) == 2 * len(np.unique(np.floor(columns))) == 200
 
 
 def test_flat_skin_defaults_to_the_top_of_the_map():

@@ -124,7 +124,9 @@ def test_a_saved_session_comes_back_whole(tmp_path, scenario):
     session = half_way_through_a_guided_path()[0] if scenario == "guiding" else in_the_blurred_phase()
     assert session.attempts.any() and session.map.blurred.any() and session.map.weak.any()
     if scenario == "guiding":     # ids: 0 the initial scan, 1 the path half scanned
-        assert (session.current.id, session._next_id) == (1, 2) and session.progress.fraction == 0.5
+        poses = len(session.current.poses)
+        assert (session.current.id, session._next_id) == (1, 2)
+        assert session.progress.fraction == pytest.approx((poses // 2) / poses)
         assert session.progress._last is not None
     else:                         # ids 2, 3, 4 the REFINE paths
         assert (session.current.id, [p.id for p in session.refine_queue], session._next_id) == (2, [3, 4], 5)

@@ -796,25 +796,49 @@ class Planner:
                         expected_gain=gain, description=describe(kind, poses, normals), expected_duration=duration)
 
     def initial_scan(self, voxel_map: VoxelMap, path_id: int = 0) -> ScanPath:
-        """Parallel linear sweeps along map y that together cover the region of interest."""
+        """Parallel linear sweeps along map y that together cover the region of interest, and,
+        where the region reaches beyond the workspace along y (the sweeps' ends), one crosswise
+        sweep along x at each such end, imaging along y out to the region's edge."""
         cfg = self.config
-        cx = cfg.workspace_center[0]
-        half = cfg.workspace_size / 2.0
-        roi_half_x = voxel_map.shape[0] * voxel_map.voxel_size / 2.0
+        (cx, cy), half = cfg.workspace_center, cfg.workspace_size / 2.0
+        lo = voxel_map.origin[:2]
+        hi = lo + np.asarray(voxel_map.shape[:2]) * voxel_map.voxel_size
         lane = self.geometry.width * (1.0 - cfg.initial_overlap)
-        lanes = max(1, math.ceil(2.0 * roi_half_x / lane))
-        xs = cx + (np.arange(lanes) - (lanes - 1) / 2.0) * lane
-        xs = np.clip(xs, cx - half, cx + half)
-        # One image per voxel row, through the row centres: a plane on a voxel boundary would
-        # leave it to rounding which of the two rows it marks.
-        ys = voxel_map.axis_centers()[1][self._candidate_columns(voxel_map)[1]]
-        lane_x = np.repeat(xs, len(ys))
-        lane_y = np.concatenate([ys if lane % 2 == 0 else ys[::-1] for lane in range(len(xs))])
-        poses = self.surface_poses(lane_x, lane_y, 0.0, voxel_map)
+        lanes = max(1, math.ceil((hi[0] - lo[0]) / lane))
+        xs = np.clip(0.5 * (lo[0] + hi[0]) + (np.arange(lanes) - (lanes - 1) / 2.0) * lane, cx - half, cx + half)
+        # One image per voxel row (column, crosswise), through the row centres: a plane on a voxel
+        # boundary would leave it to rounding which of the two rows it marks.
+        centres = voxel_map.axis_centers()
+        columns = self._candidate_columns(voxel_map)
+        ys, cross_xs = centres[1][columns[1]], centres[0][columns[0]]
+        # A crosswise sweep's image reaches the region's edge with initial_overlap of its width to spare.
+        inset = self.geometry.width * (0.5 - cfg.initial_overlap)
+        ends = {end: float(np.clip(edge + sign * inset, cy - half, cy + half))
+                for end, edge, sign in (("low", lo[1], 1.0), ("high", hi[1], -1.0))
+                if abs(edge - (ys[0] if end == "low" else ys[-1])) > voxel_map.voxel_size}
+        # Order: the low end, the first lane up, the high end, the other lanes back and forth.
+        lane_order = [0] + (list(range(lanes - 1, 0, -1)) if "high" in ends else list(range(1, lanes)))
+        segments = []                                  # (x, y, yaw) per pose
+
+        def lane_sweep(index: int, upward: bool) -> None:
+            segments.append((np.full(len(ys), xs[index]), ys if upward else ys[::-1], 0.0))
+
+        def cross_sweep(end: str, rightward: bool) -> None:
+            segments.append((cross_xs if rightward else cross_xs[::-1], np.full(len(cross_xs), ends[end]), math.pi / 2))
+
+        if "low" in ends:
+            cross_sweep("low", rightward=False)
+        lane_sweep(lane_order[0], upward=True)
+        if "high" in ends:
+            cross_sweep("high", rightward=True)
+        for k, index in enumerate(lane_order[1:]):
+            lane_sweep(index, upward=k % 2 == 1)
+        poses = np.concatenate([self.surface_poses(x, y, yaw, voxel_map) for x, y, yaw in segments])
+        crosswise = f" and {len(ends)} along ±x at the region's ends beyond the workspace" if ends else ""
         return ScanPath(id=path_id, kind=PathKind.INITIAL, poses=poses, anchor=poses[0],
                         expected_gain=float(voxel_map.size),
-                        description=f"initial scan: {lanes} linear sweeps of "
-                                    f"{cfg.workspace_size * 1000:.0f} mm along +y/−y")
+                        description=f"initial scan: {lanes} linear sweeps of {cfg.workspace_size * 1000:.0f} mm "
+                                    f"along ±y{crosswise}")
 
 
 @numba.njit(cache=True, nogil=True)

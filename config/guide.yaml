@@ -45,7 +45,7 @@ planner:                     # next-best-scan search (thesis §4.3, §5.1.3)
   initial_overlap: 0.1
   tilted: true               # candidates tilted about the contact line too, by fan steps up to max_tilt (docs/planner.md)
   tilt_coarsest: 0.01        # m, coarsest pooled map of the tilted search
-  tilt_keep: [384, 256, 64]  # tilted candidates kept per pooled layer
+  tilt_keep: [1024, 384]     # tilted candidates kept after the coarsest grid and the next
   priority_margin: 0.003     # m: unknown voxels this near a found inclusion are priority (with those under obstacles)
   coupling_gap: 0.001        # m: on a curved skin estimate the predicted image leaves out elements further above it
 session:

@@ -1,4 +1,5 @@
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -214,6 +215,23 @@ def test_tilted_coarse_to_fine_search_matches_the_exhaustive_one(seed, voxel_siz
     exhaustive = planner.best_candidate(voxel_map, previous, multi_resolution=False)
     upright = Planner(GEOMETRY, PlannerConfig(tilted=False)).best_candidate(voxel_map, previous)
     assert exhaustive.tilt != 0.0 and exhaustive.score > upright.score     # tilting pays on these maps
+    assert exhaustive.score >= best.score >= 0.99 * exhaustive.score
+
+
+@pytest.mark.parametrize("decision", [1, 3])
+def test_tilted_search_keeps_the_views_past_the_rods_rim(decision):
+    """Maps of `bench planner` at 1 mm (thesis phantom, initial scan, then its guided decisions 1
+    and 3) whose exhaustive best looks past the rod's rim; a 2 mm grid in the search kept 0.913
+    and 0.551 of it (docs/planner.md, Tilted search)."""
+    data = np.load(pathlib.Path(__file__).parent / "data" / "bench_maps_1mm.npz")
+    voxel_map = VoxelMap(RoiConfig(voxel_size=0.001))
+    voxel_map.state[:] = data[f"state_{decision}"]
+    voxel_map.priority[:] = data[f"priority_{decision}"]
+    previous = data[f"probe_xy_{decision}"]
+    planner = Planner(GEOMETRY)
+    best = planner.candidates(voxel_map, previous)[1]
+    exhaustive = planner.candidates(voxel_map, previous, multi_resolution=False)[1]
+    assert exhaustive.tilt != 0.0
     assert exhaustive.score >= best.score >= 0.99 * exhaustive.score
 
 

@@ -54,7 +54,7 @@ class PlannerConfig:
     initial_overlap: float = 0.1           # fraction of image width shared by initial sweeps
     tilted: bool = True                    # candidates tilted by fan steps up to max_tilt too
     tilt_coarsest: float = 0.01            # m, longest voxel of the tilted search's pooled maps
-    tilt_keep: tuple[int, ...] = (384, 256, 64)    # tilted candidates kept per pooled layer, at most
+    tilt_keep: tuple[int, ...] = (1024, 384)       # tilted candidates kept after the coarsest grid and the next, at most
     priority_margin: float = 0.003         # m: unknown voxels this near a found inclusion are priority
     coupling_gap: float = 0.001            # m: on a curved skin an element further above it images nothing
 
@@ -78,8 +78,8 @@ class PlannerConfig:
         check_range("planner/min_gain", self.min_gain, 0.0, 1e9)
         check_range("planner/initial_overlap", self.initial_overlap, 0.0, 0.9)
         check_range("planner/tilt_coarsest", self.tilt_coarsest, 0.0, 0.1)
-        if not self.tilt_keep or min(self.tilt_keep) < 1:
-            raise ValueError(f"parameter 'planner/tilt_keep' = {self.tilt_keep} needs values >= 1")
+        if len(self.tilt_keep) != 2 or min(self.tilt_keep) < 1:
+            raise ValueError(f"parameter 'planner/tilt_keep' = {self.tilt_keep} needs 2 values >= 1")
         check_range("planner/priority_margin", self.priority_margin, 0.0, 0.05)
         check_range("planner/coupling_gap", self.coupling_gap, 0.0, 0.01)
 
@@ -312,16 +312,21 @@ class _MapView:
         return _Grid(codes, signed, self.top, 1, self._obstacle_score)
 
     def _build_grids(self, factors: tuple[int, ...]) -> None:
+        """The pooled grids of ``factors`` (coarsest first, ending with 1), pooled pairwise through
+        every power of two up to the coarsest."""
         state, codes, signed = self.map.state, self.fine.codes, self.fine.table
-        pooled = [tuple(-(-n // factor) for n in state.shape) for factor in sorted(factors[:-1])]
+        chain = [2 ** n for n in range(1, factors[0].bit_length())]
+        pooled = [tuple(-(-n // factor) for n in state.shape) for factor in chain]
         sums = np.zeros(pooled[0], np.float32)
         covered = tuple(np.zeros(shape, np.float32) for shape in pooled)
         _pool_pairs(codes, np.maximum(signed, 0.0), signed < 0.0, sums, covered)
         heaviest = float(signed.max())
-        for q, factor in enumerate(sorted(factors[:-1])):
+        for q, factor in enumerate(chain):
             if factor > 2:
                 for axis in range(3):
                     sums = _halve(sums, axis)
+            if factor not in factors:
+                continue
             top = _pooled_top(self.top, state.shape[2], factor)
             for blocking in (True, False) if factor == factors[0] else (True,):
                 self._grids[factor, blocking] = _Grid.pooled(sums, covered[q], top, factor, heaviest,
@@ -522,12 +527,14 @@ class Planner:
         return best_score, int(best[0]), int(best[1]), int(best[2])
 
     def tilt_factors(self, voxel_size: float) -> tuple[int, ...]:
-        """Voxel length factors of the tilted search, coarsest first: powers of two whose voxel is
-        at most ``tilt_coarsest`` (8, 4, 2, 1 at 1 mm; 4, 2, 1 at 2 mm; 2, 1 at 5 mm)."""
-        factors = [1]
-        while 2 * factors[-1] * voxel_size <= self.config.tilt_coarsest + 1e-12:
-            factors.append(2 * factors[-1])
-        return tuple(reversed(factors))
+        """Voxel length factors of the tilted search, coarsest first: the largest power of two whose
+        voxel is at most ``tilt_coarsest``, its half, and the map itself (8, 4, 1 at 1 mm; 4, 2, 1
+        at 2 mm; 2, 1 at 5 mm). No grid in between: at 1 mm the 2 mm grid's pooled obstacles
+        stopped the views past the rod's rim that won (docs/planner.md, Tilted search)."""
+        coarsest = 1
+        while 2 * coarsest * voxel_size <= self.config.tilt_coarsest + 1e-12:
+            coarsest *= 2
+        return tuple(sorted({coarsest, max(coarsest // 2, 1), 1}, reverse=True))
 
     def _angles(self, paired: bool) -> tuple[np.ndarray, np.ndarray]:
         """The yaws and tilts of the tilted directions, or the means of neighbouring pairs of each
@@ -564,8 +571,8 @@ class Planner:
         first 1 mm decision the best ranked 116 164th of 121 680, and the search kept 0.97 of
         its score), a view through a thin plate scores high without them (a plate's shadow:
         0.96); the best tilt_keep[0] of each go on. They are split into the cells (and their
-        member directions) of the next grid and scored there, the best tilt_keep[i] kept, and so
-        on; the survivors at full resolution are scored exactly. Pooling keeps the coarse scores
+        member directions) of the next grid and scored there, the best tilt_keep[1] kept and
+        split into their columns, scored exactly at full resolution. Pooling keeps the coarse scores
         close, not bounding, so this search is checked against the exhaustive one
         (``multi_resolution`` False).
         """
@@ -608,7 +615,7 @@ class Planner:
         direction = direction[real]
         for depth, factor in enumerate(factors[1:]):
             if depth:
-                keep = min(self.config.tilt_keep[min(depth, len(self.config.tilt_keep) - 1)], scores.size)
+                keep = min(self.config.tilt_keep[1], scores.size)
                 top = np.argpartition(-scores, keep - 1)[:keep]
                 i, j, direction = i[top], j[top], direction[top]
             sub = np.arange(0, factors[depth], factor)

@@ -1,9 +1,11 @@
 # Simulation parameters for the closed-loop evaluation (rosrun freehand_us_guide evaluate):
 # config/simulation.yaml with a faster operator, so that a full session takes minutes, not a
 # quarter of an hour. Along paths the hand moves at the sonographers' median pace (16 mm/s,
-# twice the 8 mm/s of the product's simulation; at 20 frames/s image planes stay 0.8 mm apart,
-# under the 1 mm voxel), between paths at 30 mm/s; fans keep 0.35 rad/s (at 60 mm depth
-# consecutive frames stay about 1 mm apart). Everything else equals config/simulation.yaml.
+# twice the 8 mm/s of the product's simulation; at 20 frames/s image planes are 0.8 mm apart
+# by the hand's motion, but with the tracker's jitter the gaps reach the 1 mm voxel and leave
+# stripes unknown: docs/evaluation.md, "Issue 18 at the product's operator speed"), between
+# paths at 30 mm/s; fans keep 0.35 rad/s (at 60 mm depth consecutive frames stay about 1 mm
+# apart). Everything else equals config/simulation.yaml.
 
 publish_rate: 20.0             # Hz, simulated image stream of simulation_node
 

@@ -1,8 +1,7 @@
 #!/usr/bin/python3
 """rostest driver: RViz shows the simulated session's voxels and probes in their colours.
 
-It waits until a guided sweep is suggested, the map holds inclusion and obstacle voxels and the
-suggested probe stands clear of the tracked one,
+It waits until a guided sweep is suggested and the map holds inclusion and obstacle voxels,
 captures the RViz window from the private X server, keeps the PNG with the test results and
 counts the display colours of ros/markers.py in the 3D view.
 
@@ -23,7 +22,6 @@ import rosnode
 import rospkg
 import rospy
 import rostest
-import tf2_ros
 from PIL import Image
 
 from freehand_us_guide.msg import GuideStatus, ScanPath
@@ -96,11 +94,9 @@ def results_dir() -> pathlib.Path:
 
 class RvizScreenshotTest(unittest.TestCase):
     def setUp(self):
-        self.statuses, self.paths = [], []
+        self.statuses, self.kinds = [], set()
         rospy.Subscriber("/guide/status", GuideStatus, self.statuses.append, queue_size=20)
-        rospy.Subscriber("/guide/scan_path", ScanPath, self.paths.append, queue_size=10)
-        self.tf = tf2_ros.Buffer()
-        self.listener = tf2_ros.TransformListener(self.tf)
+        rospy.Subscriber("/guide/scan_path", ScanPath, lambda m: self.kinds.add(m.kind), queue_size=10)
 
     def wait_for(self, condition, what: str, deadline: float) -> None:
         while not rospy.is_shutdown() and time.monotonic() < deadline:
@@ -112,20 +108,8 @@ class RvizScreenshotTest(unittest.TestCase):
     def guided_with_voxels(self) -> bool:
         status = self.statuses[-1] if self.statuses else None
         least = rospy.get_param("~min_voxels")
-        kinds = {path.kind for path in self.paths}
-        return (bool(kinds & {ScanPath.LINEAR, ScanPath.FAN, ScanPath.REFINE}) and status is not None
+        return (bool(self.kinds & {ScanPath.LINEAR, ScanPath.FAN, ScanPath.REFINE}) and status is not None
                 and status.voxels_inclusion >= least and status.voxels_obstacle >= least)
-
-    def probes_apart(self) -> bool:
-        """The suggested probe (at the path's anchor) stands at least ~min_apart from the tracked
-        one; nearer, as when a fan is suggested where the probe is, the tracked mesh hides it."""
-        try:
-            probe = self.tf.lookup_transform(rospy.get_param("/probe/frames/map"),
-                                             rospy.get_param("/probe/frames/probe"), rospy.Time(0))
-        except tf2_ros.TransformException:
-            return False
-        anchor, here = self.paths[-1].anchor.position, probe.transform.translation
-        return float(np.hypot(anchor.x - here.x, anchor.y - here.y)) >= rospy.get_param("~min_apart")
 
     def capture(self, display: str) -> np.ndarray:
         """The RViz top-level window as RGB, saved as rviz_screenshot.png with the test results."""
@@ -146,12 +130,7 @@ class RvizScreenshotTest(unittest.TestCase):
         # client (the server ends when its last client leaves).
         self.wait_for(lambda: "/rviz" in rosnode.get_node_names(), "the rviz node", deadline)
         self.wait_for(self.guided_with_voxels, "a guided path and inclusion + obstacle voxels", deadline)
-        while True:
-            rospy.sleep(rospy.get_param("~settle"))   # a few marker updates and frames (software GL is slow)
-            if self.probes_apart():
-                break
-            shown = self.paths[-1].id
-            self.wait_for(lambda: self.paths[-1].id != shown, "a suggested probe clear of the tracked one", deadline)
+        rospy.sleep(rospy.get_param("~settle"))   # a few marker updates and frames (software GL is slow)
         rgb = self.capture(display)
         rows, columns = view_box(rgb)
         view = rgb[rows, columns]

@@ -11,6 +11,8 @@ max_message_size: 67108864     # bytes; a larger body ends the connection (count
 stall_timeout: 2.0             # s without a byte mid-message before it is dropped (counted: truncated)
 reconnect_min: 0.1             # s, first reconnection delay; doubles up to reconnect_max
 reconnect_max: 5.0
+wait_for_node: calculation_node   # connect once it subscribes to us/image (a server streams at once); "": anyone
+start_timeout: 30.0            # s to wait for wait_for_node, then connect anyway
 send_guidance: true            # send TargetToReference (TRANSFORM), GuideNextAction (STRING), GuideMap (IMAGE) back
 map_period: 5.0                # s between GuideMap labelmaps (0: never)
 reference_to_map:              # map ← the sender's reference frame (make map z up, REP-103)

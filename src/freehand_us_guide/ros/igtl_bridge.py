@@ -41,7 +41,7 @@ from ..io.tracked_frames import affine_image_pose
 from ..validation import check_range
 from .conversions import array_to_image, diagnostics, pose_to_matrix
 from .params import read_config, read_probe_setup
-from .sources import PoseSink, ReferenceToMap, announce_geometry, fatal
+from .sources import PoseSink, ReferenceToMap, announce_geometry, fatal, wait_for_subscribers
 from .venv import import_from_venv
 
 MM = 1e-3
@@ -73,6 +73,8 @@ class IgtlBridgeConfig:
     stall_timeout: float = 2.0                  # s without a byte mid-message
     reconnect_min: float = 0.1                  # s, first reconnection delay; doubles up to reconnect_max
     reconnect_max: float = 5.0
+    wait_for_node: str = "calculation_node"     # connect once this node subscribes to us/image ("": anyone)
+    start_timeout: float = 30.0                 # s to wait for wait_for_node before connecting anyway
     send_guidance: bool = True                  # send the suggested pose, next action and map back
     map_period: float = 5.0                     # s between GuideMap labelmaps (0: never)
     plus_config: str = ""                       # PLUS device set with the ImageToProbe calibration
@@ -88,6 +90,7 @@ class IgtlBridgeConfig:
         check_range("stall_timeout", self.stall_timeout, 0.05, 60.0)
         check_range("reconnect_min", self.reconnect_min, 0.01, 10.0)
         check_range("reconnect_max", self.reconnect_max, self.reconnect_min, 60.0)
+        check_range("start_timeout", self.start_timeout, 0.0, 600.0)
         check_range("map_period", self.map_period, 0.0, 600.0)
         self.reference_to_map.check("reference_to_map")
 
@@ -117,6 +120,8 @@ class IgtlBridge:
         self.stall_timeout = config.stall_timeout
         self.reconnect_min = config.reconnect_min
         self.reconnect_max = config.reconnect_max
+        self.wait_for_node = config.wait_for_node
+        self.start_timeout = config.start_timeout
         self.send_guidance = config.send_guidance
         self.map_period = config.map_period
         self.next_map = 0.0
@@ -159,6 +164,11 @@ class IgtlBridge:
 
     # --- connection ----------------------------------------------------------------------------
     def run(self) -> None:
+        # A server streams as soon as a client connects and a topic keeps nothing for late
+        # subscribers: connect once calculation_node listens (a CI run that connected first
+        # registered 19 of the spine recording's 21 frames).
+        self.last_error = f"waiting for {self.wait_for_node or 'a subscriber'} on {self.image_pub.resolved_name}"
+        wait_for_subscribers(self.image_pub, self.wait_for_node, self.start_timeout, "connecting")
         delay = self.reconnect_min
         while not rospy.is_shutdown():
             try:

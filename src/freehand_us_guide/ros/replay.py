@@ -28,7 +28,7 @@ from ..io.tracked_frames import plus_tracked_frames
 from ..validation import check_range
 from .conversions import array_to_image
 from .params import read_config, read_probe_setup
-from .sources import PoseSink, ReferenceToMap, announce_geometry, fatal, level_rotation
+from .sources import PoseSink, ReferenceToMap, announce_geometry, fatal, level_rotation, wait_for_subscribers
 
 
 @dataclass(frozen=True)
@@ -219,27 +219,7 @@ class Replay:
         rospy.spin()
 
     def _wait_for_subscribers(self) -> None:
-        """Wait (up to ``~start_timeout`` s) until ``~wait_for_node`` subscribes to the image topic and
-        every subscriber the master knows is connected, then ``~start_delay`` s, so that no frame is
-        published before calculation_node listens."""
-        import rosgraph
-        topic = self.image_pub.resolved_name
-        wanted = rospy.resolve_name(self.wait_for_node) if self.wait_for_node else ""
-        master = rosgraph.Master(rospy.get_name())
-        deadline = time.monotonic() + self.start_timeout
-        while time.monotonic() < deadline and not rospy.is_shutdown():
-            try:
-                subscribers = dict(master.getSystemState()[1]).get(topic, [])
-            except (OSError, rosgraph.MasterException):
-                subscribers = []
-            if subscribers and (not wanted or wanted in subscribers) \
-                    and self.image_pub.get_num_connections() >= len(subscribers):
-                break
-            time.sleep(0.05)
-        else:
-            if not rospy.is_shutdown():
-                rospy.logwarn(f"replay: {wanted or 'nobody'} did not subscribe to {topic} within "
-                              f"{self.start_timeout:.0f} s; playing anyway")
+        wait_for_subscribers(self.image_pub, self.wait_for_node, self.start_timeout, "playing")
         time.sleep(self.start_delay)
 
     def run(self) -> None:

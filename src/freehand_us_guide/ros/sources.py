@@ -14,6 +14,7 @@ exactly at the image plane's pose P (README "Frames"; docs/hardware.md).
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,30 @@ def fatal(message: str) -> None:
     """Log ``message`` (one line, naming what is wrong) and exit 2, as ros/params.read_config does."""
     rospy.logfatal(f"{rospy.get_name()}: {message}")
     raise SystemExit(2)
+
+
+def wait_for_subscribers(publisher: rospy.Publisher, node: str, timeout: float, what: str) -> bool:
+    """Wait (up to ``timeout`` s) until ``node`` ("": anyone) subscribes to ``publisher``'s topic and
+    every subscriber the master knows is connected, so that no frame goes out before
+    calculation_node listens (a topic keeps nothing for late subscribers). False on timeout."""
+    import rosgraph
+    topic = publisher.resolved_name
+    wanted = rospy.resolve_name(node) if node else ""
+    master = rosgraph.Master(rospy.get_name())
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not rospy.is_shutdown():
+        try:
+            subscribers = dict(master.getSystemState()[1]).get(topic, [])
+        except (OSError, rosgraph.MasterException):
+            subscribers = []
+        if subscribers and (not wanted or wanted in subscribers) \
+                and publisher.get_num_connections() >= len(subscribers):
+            return True
+        time.sleep(0.05)
+    if not rospy.is_shutdown():
+        rospy.logwarn(f"{rospy.get_name()}: {wanted or 'nobody'} did not subscribe to {topic} within "
+                      f"{timeout:.0f} s; {what} anyway")
+    return False
 
 
 def level_rotation(probe_poses: np.ndarray) -> np.ndarray:

@@ -166,6 +166,34 @@ def test_markers_follow_rviz_practice():
                if ns.startswith(("voxels/", "scan_path", "suggested_probe", "status", "roi")))
 
 
+def rviz_marker_errors(marker: Marker) -> list[str]:
+    """The point-count rules by which RViz 1.14 (marker_utils.cpp) puts a Marker display in Error."""
+    n = len(marker.points)
+    if marker.action != Marker.ADD:
+        return []
+    rules = {Marker.LINE_STRIP: n >= 2, Marker.LINE_LIST: n > 0 and n % 2 == 0,
+             Marker.TRIANGLE_LIST: n > 0 and n % 3 == 0, Marker.ARROW: n in (0, 2),
+             Marker.CUBE_LIST: n > 0, Marker.SPHERE_LIST: n > 0, Marker.POINTS: n > 0}
+    return [] if rules.get(marker.type, True) else [f"{marker.ns}/{marker.id}: type {marker.type} with {n} points"]
+
+
+@pytest.mark.parametrize("poses", [1, 2, 13])
+def test_no_marker_puts_the_rviz_display_in_error(poses):
+    """A path of one pose (hold the probe there) once sent a one-point LINE_STRIP: RViz showed the
+    Guidance display in Error (seen in the rviz_screenshot test's capture)."""
+    vm = small_map()
+    vm.state[:, :, :3] = voxel_state.BACKGROUND
+    vm.state[4:8, 4:8, 1:3] = voxel_state.INCLUSION
+    full = fan_path().poses
+    path = ScanPath(id=4, kind=PathKind.LINEAR, poses=full[:poses], anchor=full[0], description="hold")
+    display = markers.GuideDisplay(FRAMES)
+    errors = []
+    for t in (1.0, 1.5, 2.0):
+        errors += [e for m in display.markers(vm, Session(current=path, progress=PathProgress(path)),
+                                              stamp(t)).markers for e in rviz_marker_errors(m)]
+    assert errors == []
+
+
 def test_suggested_probe_at_the_anchor_and_ghost_cycles_along_the_sweep():
     vm = small_map()
     path = fan_path()

@@ -324,11 +324,14 @@ class GuideDisplay:
         trace = self._trace
         reached = session.progress.reached if session.progress is not None else np.zeros(len(path.poses), bool)
 
-        line = _marker("scan_path", 0, Marker.LINE_STRIP, frame, stamp, SUGGESTED_COLOUR, (0.0015, 0.0, 0.0))
-        line.points = _points(trace.points)
-        done = ColorRGBA(SUGGESTED_COLOUR.r, SUGGESTED_COLOUR.g, SUGGESTED_COLOUR.b, 0.3)
-        line.colors = [done if r else SUGGESTED_COLOUR for r in reached]
-        items = [line]
+        if len(trace.points) >= 2:            # RViz puts a LINE_STRIP of one point in Error
+            line = _marker("scan_path", 0, Marker.LINE_STRIP, frame, stamp, SUGGESTED_COLOUR, (0.0015, 0.0, 0.0))
+            line.points = _points(trace.points)
+            done = ColorRGBA(SUGGESTED_COLOUR.r, SUGGESTED_COLOUR.g, SUGGESTED_COLOUR.b, 0.3)
+            line.colors = [done if r else SUGGESTED_COLOUR for r in reached]
+            items = [line]
+        else:
+            items = [_delete("scan_path", 0, frame, stamp)]
         chevrons = trace.chevrons(cfg.chevron_spacing, 0.005)
         if len(chevrons):
             marks = _marker("scan_path", 1, Marker.LINE_LIST, frame, stamp, SUGGESTED_COLOUR, (0.0012, 0.0, 0.0))

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from freehand_us_guide import voxel_state
-from freehand_us_guide.geometry import ImageGeometry
-from freehand_us_guide.planner import Planner, PlannerConfig, tilt_angle
+from freehand_us_guide.geometry import ImageGeometry, upright_probe_pose
+from freehand_us_guide.planner import Planner, PlannerConfig, describe, tilt_angle
 from freehand_us_guide.scan_path import PathKind
 from freehand_us_guide.voxel_map import RoiConfig, VoxelMap
 
@@ -406,3 +406,12 @@ def test_the_visible_indices_of_a_path_are_the_union_of_its_poses():
     poses = np.array([planner.surface_pose(0.004 * s, 0.0, 0.3, voxel_map, math.radians(10 * s)) for s in range(-3, 4)])
     union = np.unique(np.concatenate([planner.visible_indices(voxel_map, p) for p in poses]))
     np.testing.assert_array_equal(planner.visible_indices(voxel_map, poses), union)
+
+
+def test_a_one_pose_linear_path_says_hold_still():
+    """The planner cuts sweeps to the poses that gain; one pose left is no sweep to the operator."""
+    tilted = upright_probe_pose(0.0, 0.0, -0.1, 0.0, np.radians(-5.0))
+    assert describe(PathKind.LINEAR, np.array([tilted])) == "hold the probe still, tilted -5° about the contact line"
+    assert describe(PathKind.LINEAR, np.array([upright_probe_pose(0.0, 0.0, -0.1, 0.0)])) == "hold the probe still"
+    two = np.array([upright_probe_pose(0.0, y, -0.1, 0.0) for y in (0.0, -0.03)])
+    assert describe(PathKind.LINEAR, two) == "linear sweep: 30 mm along −y"

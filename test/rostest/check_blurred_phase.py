@@ -9,8 +9,12 @@ and how many of each are still blurred at the end. The map's total is not assert
 fifth of the region still unknown, the tilted REFINE views also see boundaries for the first
 time, some at grazing incidence.
 
-Measured with one core kept busy (docs/scan_plane_estimator.md has three idle runs too):
-targets cleared 60/68, 100/120, 19/23, 69/69; aimed 6/12, 14/15, 8/9, 16/16. Before the simulated
+With the initial scan's crosswise sweeps at the region's ends (98d69d1; runs of ae701e8), idle machine:
+targets cleared 24/32, 35/35, 20/20, 52/54, 34/37, 43/55, aimed 6/7, 9/9, 9/9, 11/11, 8/10,
+13/13; one CI run cleared 14/25 targets (aimed not known: that assertion comes later). The
+targets the three paths do not aim at (about three in four) clear only when a tilted view passes
+them. Earlier, with one core kept busy: targets cleared 60/68, 100/120, 19/23, 69/69; aimed 6/12,
+14/15, 8/9, 16/16. Before the simulated
 hand kept the face on the skin, REFINE poses on the skin estimated from drifting tracker poses
 hovered up to 1.7 mm above it and imaged nothing: targets 28/85, 26/115, 34/85, 44/108, aimed
 3/24, 1/19, 2/21, 9/24.
@@ -61,7 +65,12 @@ class BlurredPhaseTest(unittest.TestCase):
         self.assertGreater(aimed, 0)
         self.assertLessEqual(aimed_left, (1.0 - rospy.get_param("~min_aimed_cleared_fraction")) * aimed,
                              f"only {aimed - aimed_left} of the {aimed} blurred voxels the REFINE paths aimed at were cleared")
-        self.assertTrue(self.statuses and self.statuses[-1].phase == "DONE")
+        # summary.json is written when the session ends; the DONE status follows at the next
+        # status tick (node/status_rate 2 Hz), which may come after the 0.5 s above.
+        deadline = rospy.get_time() + 5.0
+        while rospy.get_time() < deadline and not (self.statuses and self.statuses[-1].phase == "DONE"):
+            rospy.sleep(0.1)
+        self.assertEqual(self.statuses[-1].phase if self.statuses else None, "DONE")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ time, some at grazing incidence.
 With the initial scan's crosswise sweeps at the region's ends (98d69d1; runs of ae701e8), idle machine:
 targets cleared 24/32, 35/35, 20/20, 52/54, 34/37, 43/55, aimed 6/7, 9/9, 9/9, 11/11, 8/10,
 13/13; one CI run cleared 14/25 targets (aimed not known: that assertion comes later). The
-targets the three paths do not aim at (about three in four) clear only when a tilted view passes
+targets the three paths do not aim at (55–80 % of them in these runs) clear only when a tilted view passes
 them. Earlier, with one core kept busy: targets cleared 60/68, 100/120, 19/23, 69/69; aimed 6/12,
 14/15, 8/9, 16/16. Before the simulated
 hand kept the face on the skin, REFINE poses on the skin estimated from drifting tracker poses

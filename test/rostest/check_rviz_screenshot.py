@@ -1,9 +1,11 @@
 #!/usr/bin/python3
 """rostest driver: RViz shows the simulated session's voxels and probes in their colours.
 
-It waits until a guided sweep is suggested and the map holds inclusion and obstacle voxels,
-captures the RViz window from the private X server, keeps the PNG with the test results and
-counts the display colours of ros/markers.py in the 3D view.
+Once RViz is up and has drawn a while, it waits for the next guided path and captures the RViz
+window from the private X server a few seconds after that path arrives, while the simulated
+operator still reads it (operator/reaction_lag in rviz_screenshot.test): the tracked probe is
+still where the last path ended, not on the suggested one, which its mesh would hide. It keeps
+the PNG with the test results and counts the display colours of ros/markers.py in the 3D view.
 
 ``--start-xvfb DISPLAY`` starts that private server instead (rviz_screenshot.test runs it while
 roslaunch parses the file, before any node starts) and prints the server's pid.
@@ -94,9 +96,12 @@ def results_dir() -> pathlib.Path:
 
 class RvizScreenshotTest(unittest.TestCase):
     def setUp(self):
-        self.statuses, self.kinds = [], set()
+        self.statuses, self.arrivals = [], {}
         rospy.Subscriber("/guide/status", GuideStatus, self.statuses.append, queue_size=20)
-        rospy.Subscriber("/guide/scan_path", ScanPath, lambda m: self.kinds.add(m.kind), queue_size=10)
+        rospy.Subscriber("/guide/scan_path", ScanPath, self._on_path, queue_size=10)
+
+    def _on_path(self, path: ScanPath) -> None:
+        self.arrivals.setdefault(path.id, (time.monotonic(), path))
 
     def wait_for(self, condition, what: str, deadline: float) -> None:
         while not rospy.is_shutdown() and time.monotonic() < deadline:
@@ -105,11 +110,16 @@ class RvizScreenshotTest(unittest.TestCase):
             rospy.sleep(0.5)
         self.fail(f"timed out waiting for {what}")
 
-    def guided_with_voxels(self) -> bool:
+    def guided_after(self, since: float) -> tuple[float, ScanPath] | None:
+        """The first guided path that arrived after ``since`` (monotonic s), once the map holds
+        inclusion and obstacle voxels."""
         status = self.statuses[-1] if self.statuses else None
         least = rospy.get_param("~min_voxels")
-        return (bool(self.kinds & {ScanPath.LINEAR, ScanPath.FAN, ScanPath.REFINE}) and status is not None
-                and status.voxels_inclusion >= least and status.voxels_obstacle >= least)
+        if status is None or status.voxels_inclusion < least or status.voxels_obstacle < least:
+            return None
+        guided = [(t, p) for t, p in self.arrivals.values()
+                  if t > since and p.kind in (ScanPath.LINEAR, ScanPath.FAN, ScanPath.REFINE)]
+        return min(guided, key=lambda item: item[0]) if guided else None
 
     def capture(self, display: str) -> np.ndarray:
         """The RViz top-level window as RGB, saved as rviz_screenshot.png with the test results."""
@@ -129,9 +139,18 @@ class RvizScreenshotTest(unittest.TestCase):
         # RViz connects to X before it registers with the master; only then may the test be an X
         # client (the server ends when its last client leaves).
         self.wait_for(lambda: "/rviz" in rosnode.get_node_names(), "the rviz node", deadline)
-        self.wait_for(self.guided_with_voxels, "a guided path and inclusion + obstacle voxels", deadline)
         rospy.sleep(rospy.get_param("~settle"))   # a few marker updates and frames (software GL is slow)
+        since = time.monotonic()
+        self.wait_for(lambda: self.guided_after(since) is not None,
+                      "a guided path after RViz came up, with inclusion + obstacle voxels", deadline)
+        arrival, path = self.guided_after(since)
+        rospy.sleep(max(0.0, arrival + rospy.get_param("~capture_delay") - time.monotonic()))
+        late = time.monotonic() - arrival
+        lag = rospy.get_param("operator_node/operator/reaction_lag")
+        self.assertLess(late, lag, f"the capture came {late:.1f} s after path {path.id} arrived: the operator "
+                                   f"(reaction_lag {lag} s) may have moved onto it")
         rgb = self.capture(display)
+        rospy.loginfo(f"captured {late:.1f} s after path {path.id} ({path.description}) arrived")
         rows, columns = view_box(rgb)
         view = rgb[rows, columns]
         self.assertGreater(view.shape[0] * view.shape[1], 0.3 * rgb.shape[0] * rgb.shape[1],

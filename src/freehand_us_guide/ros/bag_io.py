@@ -110,7 +110,13 @@ def _readable_parts(folder: str, scratch: str) -> list[str]:
     for path in sorted(names):
         if path.endswith(".active"):
             copy = os.path.join(scratch, os.path.basename(path)[: -len(".active")])
-            shutil.copyfile(path, copy)
+            try:
+                shutil.copyfile(path, copy)
+            except FileNotFoundError:       # rosbag closed it since the glob: it is a .bag now
+                closed = path[: -len(".active")]
+                if os.path.exists(closed) and closed not in names:
+                    parts.append(closed)
+                continue
             try:
                 with rosbag.Bag(copy, "a", allow_unindexed=True) as bag:
                     for _ in bag.reindex():

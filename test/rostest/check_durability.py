@@ -138,7 +138,15 @@ class DurabilityTest(unittest.TestCase):
 
         # A copy of the folder now is an unfinished session for the resume:=<folder> launch below.
         unfinished = self.folder / "unfinished"
-        shutil.copytree(session_dir, unfinished, ignore=shutil.ignore_patterns(".*.tmp"))
+        for attempt in range(3):            # rosbag may close (rename) its .bag.active part mid-copy
+            try:
+                shutil.copytree(session_dir, unfinished, ignore=shutil.ignore_patterns(".*.tmp"))
+                break
+            except shutil.Error as error:
+                rospy.logwarn(f"copy {attempt + 1} of the live session folder raced rosbag: {error}")
+                shutil.rmtree(unfinished, ignore_errors=True)
+        else:
+            self.fail("the live session folder could not be copied in 3 attempts")
         copied = self.wait_for(lambda s: True, 5.0, "a status")
 
         done = self.wait_for(lambda s: s.phase == "DONE", 300.0, "DONE after the restart")

@@ -11,9 +11,10 @@ import pytest
 from freehand_us_guide import analyze_cli
 from freehand_us_guide.image_analysis import AnalysisConfig
 from freehand_us_guide.io.metaimage import MetaImage, read_metaimage, write_metaimage
+from freehand_us_guide.io.plus import plus_data_dir
 
 ROWS, COLUMNS = 120, 100
-PLUS_DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "plus"
+PLUS_DATA = plus_data_dir()
 STATES = ("unknown", "background", "inclusion", "obstacle")
 
 

@@ -1,13 +1,13 @@
 """MetaImage reading/writing: raw and zlib, .mha and .mhd, per-frame fields, PLUS sequences."""
-import pathlib
 import zlib
 
 import numpy as np
 import pytest
 
 from freehand_us_guide.io.metaimage import MetaImage, read_metaimage, write_metaimage
+from freehand_us_guide.io.plus import plus_data_dir
 
-PLUS_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "plus"
+PLUS_DATA = plus_data_dir()
 SEQUENCE = PLUS_DATA / "SpinePhantomFreehand.igs.mha"
 
 

@@ -9,12 +9,12 @@ import pytest
 from freehand_us_guide import voxel_state
 from freehand_us_guide.geometry import ImageGeometry
 from freehand_us_guide.io.metaimage import MetaImage, read_metaimage, write_metaimage
-from freehand_us_guide.io.plus import frame_transforms, read_plus_config, read_plus_sequence
+from freehand_us_guide.io.plus import frame_transforms, plus_data_dir, read_plus_config, read_plus_sequence
 from freehand_us_guide.reconstruction import (HoleFillingElement, ReconstructionConfig, VolumeCompounder,
                                               VolumeGrid, fill_holes, grid_from_frames, labelled_point_cloud,
                                               pixel_mask, pixel_to_probe_matrix, reconstruct)
 
-PLUS_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "plus"
+PLUS_DATA = plus_data_dir()
 SEQUENCE = PLUS_DATA / "SpinePhantomFreehand.igs.mha"
 CASES = {"NN_MEAN": "NNMEAN", "LN_MAXI": "LNMAXI"}
 needs_plus = pytest.mark.skipif(not SEQUENCE.exists(), reason=f"PLUS regression data not found at {PLUS_DATA}")

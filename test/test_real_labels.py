@@ -18,9 +18,9 @@ from freehand_us_guide import voxel_state
 from freehand_us_guide.geometry import ImageGeometry
 from freehand_us_guide.image_analysis import AnalysisConfig, ImageAnalyzer
 from freehand_us_guide.image_region import detect_region, rectangle_mask
-from freehand_us_guide.io.plus import read_plus_config, read_plus_sequence
+from freehand_us_guide.io.plus import plus_data_dir, read_plus_config, read_plus_sequence
 
-DATA = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "plus"
+DATA = plus_data_dir()
 LABELS = json.loads((pathlib.Path(__file__).parent / "data" / "real_labels.json").read_text())
 SPINE_CONFIG = "PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml"
 

@@ -1,14 +1,14 @@
 """Real sources in the product's frames: a pixel → metres affine split into spacing and the probe
 pose, the sweep's region of interest, and the PLUS spine recording read that way."""
-import pathlib
 
 import numpy as np
 import pytest
 
 from freehand_us_guide.geometry import ImageGeometry, make_pose, rot_x, rot_z
 from freehand_us_guide.io.tracked_frames import affine_image_pose, image_corners, plus_tracked_frames, sweep_roi
+from freehand_us_guide.io.plus import plus_data_dir
 
-PLUS_DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data" / "plus"
+PLUS_DATA = plus_data_dir()
 
 
 def test_affine_split_gives_the_product_pixel_positions():
@@ -71,3 +71,10 @@ def test_recording_without_config_uses_the_given_spacing():
     assert frames.geometry.spacing_u == pytest.approx(1.5e-4)
     # the recording translates the probe 32.3 mm along x
     assert frames.poses[-1, 0, 3] - frames.poses[0, 0, 3] == pytest.approx(-0.03232, abs=1e-5)
+
+
+def test_the_plus_data_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("FREEHAND_US_GUIDE_PLUS_DATA", str(tmp_path))
+    assert plus_data_dir() == tmp_path
+    monkeypatch.delenv("FREEHAND_US_GUIDE_PLUS_DATA")
+    assert plus_data_dir().parts[-3:] == ("shared", "data", "plus")

@@ -1,6 +1,5 @@
 """Shared by the rostests on PLUS's spine phantom recording: the data, the offline map made by
 the core alone (no ROS), map comparison and PLUS's reference volume region."""
-import os
 import pathlib
 
 import numpy as np
@@ -11,12 +10,13 @@ from freehand_us_guide import voxel_state
 from freehand_us_guide.config import from_mapping
 from freehand_us_guide.image_analysis import AnalysisConfig, ImageAnalyzer
 from freehand_us_guide.io.metaimage import read_metaimage
+from freehand_us_guide.io.plus import plus_data_dir
 from freehand_us_guide.io.tracked_frames import plus_tracked_frames
 from freehand_us_guide.registration import Registrar
 from freehand_us_guide.voxel_map import VoxelMap
 
 PACKAGE = pathlib.Path(__file__).resolve().parents[2]
-PLUS_DATA = pathlib.Path(os.environ.get("FREEHAND_US_GUIDE_PLUS_DATA", PACKAGE.parent / "shared" / "data" / "plus"))
+PLUS_DATA = plus_data_dir()
 SEQUENCE = PLUS_DATA / "SpinePhantomFreehand.igs.mha"
 CONFIG = PLUS_DATA / "PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml"
 REFERENCE_VOLUME = PLUS_DATA / "vtkVolumeReconstructorTestNNMEANvolumeRef.mha"

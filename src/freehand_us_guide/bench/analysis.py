@@ -24,9 +24,10 @@ import numpy as np  # noqa: E402
 from ..config import from_mapping, load_yaml  # noqa: E402
 from ..geometry import ImageGeometry, upright_probe_pose  # noqa: E402
 from ..image_analysis import AnalysisConfig, ImageAnalyzer  # noqa: E402
+from ..io.plus import plus_data_dir  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[3]
-DEFAULT_DATA = ROOT.parent / "shared" / "data" / "plus"
+DEFAULT_DATA = plus_data_dir()
 SEQUENCE = "SpinePhantomFreehand.igs.mha"
 PLUS_CONFIG = "PlusDeviceSet_VolumeReconstructionOnly_SpinePhantom_NN_MEAN.xml"
 

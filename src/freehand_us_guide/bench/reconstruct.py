@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-from ..io.plus import frame_transforms, read_plus_config, read_plus_sequence
+from ..io.plus import frame_transforms, plus_data_dir, read_plus_config, read_plus_sequence
 from ..reconstruction import reconstruct
 
-DEFAULT_DATA = pathlib.Path(__file__).resolve().parents[3].parent / "shared" / "data" / "plus"
+DEFAULT_DATA = plus_data_dir()
 
 
 def _median_time(function, repeats: int) -> tuple[float, object]:

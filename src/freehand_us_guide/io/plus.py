@@ -7,6 +7,8 @@ pixel quantities, which stay in pixels. Images are returned in PLUS's memory ori
 """
 from __future__ import annotations
 
+import os
+import pathlib
 import re
 import xml.etree.ElementTree as ET
 from collections import deque
@@ -18,9 +20,17 @@ from ..reconstruction import HoleFillingElement, ReconstructionConfig
 from .metaimage import MetaImage, read_metaimage
 
 MM = 1e-3
+PLUS_DATA_ENV = "FREEHAND_US_GUIDE_PLUS_DATA"
 IMAGE_FRAME = "Image"  # PLUS's name of the pixel frame
 _FRAME_FIELD = re.compile(r"^Seq_Frame(\d+)_(.+)$")
 _TRANSFORM_NAME = re.compile(r"To(?=[A-Z])")
+
+
+def plus_data_dir() -> pathlib.Path:
+    """The PLUS recordings the tests, benchmarks and realism checks read: $FREEHAND_US_GUIDE_PLUS_DATA,
+    else ``../shared/data/plus`` next to the source checkout."""
+    return pathlib.Path(os.environ.get(PLUS_DATA_ENV) or
+                        pathlib.Path(__file__).resolve().parents[3].parent / "shared" / "data" / "plus")
 
 
 @dataclass

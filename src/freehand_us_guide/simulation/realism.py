@@ -20,11 +20,12 @@ import numpy as np
 from scipy.ndimage import uniform_filter
 
 from ..geometry import ImageGeometry, upright_probe_pose
+from ..io.plus import plus_data_dir
 from .bmode import BModeSimulator, RendererConfig
 from .phantom import Phantom, load_phantom
 
 REPO = pathlib.Path(__file__).resolve().parents[3]
-REAL_SEQUENCE = REPO.parent / "shared" / "data" / "plus" / "SpinePhantomFreehand.igs.mha"
+REAL_SEQUENCE = plus_data_dir() / "SpinePhantomFreehand.igs.mha"
 PHANTOM = REPO / "config" / "phantom_thesis.yaml"
 
 # SpinePhantomFreehand.igs.mha, frame 10 (820×616, ≈ 0.08 mm/px, data in columns 187..631,

@@ -54,7 +54,7 @@ class PlannerConfig:
     initial_overlap: float = 0.1           # fraction of image width shared by initial sweeps
     tilted: bool = True                    # candidates tilted by fan steps up to max_tilt too
     tilt_coarsest: float = 0.01            # m, longest voxel of the tilted search's pooled maps
-    tilt_keep: tuple[int, ...] = (1024, 384)       # tilted candidates kept after the coarsest grid and the next, at most
+    tilt_keep: tuple[int, int] = (1024, 384)       # tilted candidates kept after the coarsest grid and the next
     priority_margin: float = 0.003         # m: unknown voxels this near a found inclusion are priority
     coupling_gap: float = 0.001            # m: on a curved skin an element further above it images nothing
 

@@ -64,7 +64,8 @@ class BlurredPhaseTest(unittest.TestCase):
                              f"only {targets - left} of the {targets} voxels blurred when the phase began were cleared")
         self.assertGreater(aimed, 0)
         self.assertLessEqual(aimed_left, (1.0 - rospy.get_param("~min_aimed_cleared_fraction")) * aimed,
-                             f"only {aimed - aimed_left} of the {aimed} blurred voxels the REFINE paths aimed at were cleared")
+                             f"only {aimed - aimed_left} of the {aimed} blurred voxels the REFINE paths aimed at "
+                             "were cleared")
         # summary.json is written when the session ends; the DONE status follows at the next
         # status tick (node/status_rate 2 Hz), which may come after the 0.5 s above.
         deadline = rospy.get_time() + 5.0

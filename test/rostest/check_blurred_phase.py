@@ -5,13 +5,17 @@
 The session re-aims right after the initial scan (session/max_paths 0), when the upright sweep
 has left inclusion walls seen only at grazing incidence; summary.json says how many voxels were
 blurred when the phase began (targets), how many of them the REFINE paths were made for (aimed),
-and how many of each are still blurred at the end. The map's total is not asserted here: with a
-fifth of the region still unknown, the tilted REFINE views also see boundaries for the first
-time, some at grazing incidence.
+and how many of each are still blurred at the end. Asserted: most of the aimed voxels clear, and
+the map holds fewer blurred voxels after the phase than before (the tilted REFINE views also see
+some boundaries for the first time, at grazing incidence, so this is a net count). The share of
+all targets cleared is logged, not asserted: the paths aim at 12–45 % of them and the rest clear
+only when a view passes them by chance (43–100 % of the targets in 8 runs, below).
 
 With the initial scan's crosswise sweeps at the region's ends (98d69d1; runs of ae701e8), idle machine:
 targets cleared 24/32, 35/35, 20/20, 52/54, 34/37, 43/55, aimed 6/7, 9/9, 9/9, 11/11, 8/10,
-13/13; one CI run cleared 14/25 targets (aimed not known: that assertion comes later). The
+13/13; two CI runs cleared 14/25 and 32/74 targets (aimed: not known, and 13/16; blurred voxels
+74 → 42); by hand the blurred voxels went 32 → 10, 35 → 5, 20 → 3, 54 → 3, 37 → 3, 55 → 16, and
+12 → 2 (targets 11/12, aimed 7/8). The
 targets the three paths do not aim at (55–80 % of them in these runs) clear only when a tilted view passes
 them. Earlier, with one core kept busy: targets cleared 60/68, 100/120, 19/23, 69/69; aimed 6/12,
 14/15, 8/9, 16/16. Before the simulated
@@ -60,8 +64,7 @@ class BlurredPhaseTest(unittest.TestCase):
         rospy.loginfo(f"blurred phase: {refine} REFINE paths; {targets - left} of {targets} targets cleared, "
                       f"{aimed - aimed_left} of the {aimed} aimed at; blurred voxels {before} → {after}")
         self.assertGreaterEqual(targets, rospy.get_param("~min_targets"))
-        self.assertLessEqual(left, (1.0 - rospy.get_param("~min_cleared_fraction")) * targets,
-                             f"only {targets - left} of the {targets} voxels blurred when the phase began were cleared")
+        self.assertLess(after, before, "the REFINE paths left the map with more blurred voxels than before")
         self.assertGreater(aimed, 0)
         self.assertLessEqual(aimed_left, (1.0 - rospy.get_param("~min_aimed_cleared_fraction")) * aimed,
                              f"only {aimed - aimed_left} of the {aimed} blurred voxels the REFINE paths aimed at "

@@ -79,7 +79,7 @@ test: deps build
 	bad=$$((errors + failures)); \
 	echo "tests: $$((total - bad)) passed, $$bad failed"; \
 	[ "$$total" -gt 0 ] || { echo "test: no test ran"; exit 1; }; \
-	[ "$$bad" -eq 0 ]
+	[ "$$bad" -eq 0 ] || { $(PYTHON) test/print_failures.py $(WS)/build/test_results; exit 1; }   # CI keeps the tail
 
 demo: deps build
 	@$(SETUP) && rosrun freehand_us_guide demo $(DEMO_ARGS)

@@ -61,14 +61,14 @@ class BlurredPhaseTest(unittest.TestCase):
         targets, left = summary["refine_targets"], summary["refine_targets_left"]
         before, after = summary["before_refine"]["blurred"], summary["voxel_counts"]["blurred"]
         aimed, aimed_left = summary["refine_aimed"], summary["refine_aimed_left"]
-        rospy.loginfo(f"blurred phase: {refine} REFINE paths; {targets - left} of {targets} targets cleared, "
-                      f"{aimed - aimed_left} of the {aimed} aimed at; blurred voxels {before} → {after}")
-        self.assertGreaterEqual(targets, rospy.get_param("~min_targets"))
-        self.assertLess(after, before, "the REFINE paths left the map with more blurred voxels than before")
-        self.assertGreater(aimed, 0)
+        measured = (f"blurred phase: {refine} REFINE paths; {targets - left} of {targets} targets cleared, "
+                    f"{aimed - aimed_left} of the {aimed} aimed at; blurred voxels {before} → {after}")
+        rospy.loginfo(measured)                            # every assertion below repeats it for CI's log
+        self.assertGreaterEqual(targets, rospy.get_param("~min_targets"), measured)
+        self.assertLess(after, before, f"the REFINE paths did not reduce the blurred voxels; {measured}")
+        self.assertGreater(aimed, 0, measured)
         self.assertLessEqual(aimed_left, (1.0 - rospy.get_param("~min_aimed_cleared_fraction")) * aimed,
-                             f"only {aimed - aimed_left} of the {aimed} blurred voxels the REFINE paths aimed at "
-                             "were cleared")
+                             f"too few of the aimed voxels were cleared; {measured}")
         # summary.json is written when the session ends; the DONE status follows at the next
         # status tick (node/status_rate 2 Hz), which may come after the 0.5 s above.
         deadline = rospy.get_time() + 5.0

@@ -106,6 +106,23 @@ class DurabilityTest(unittest.TestCase):
         before = self.wait_for(lambda s: s.paths_completed >= 2 and s.current_path_id >= 2, 240.0,
                                "two completed paths")
         session_dir = pathlib.Path(before.session_dir)
+        # A copy of the folder now is an unfinished session for the resume:=<folder> launch below.
+        # Copied before the kill, not after the recovery: at 5 mm the session may end within the
+        # recovery (seen once: path 2, the last, suggested 14:59:48.8, node back 14:59:52.2, DONE
+        # 14:59:57.0; the copy, made after registration resumed, held a DONE session).
+        unfinished = self.folder / "unfinished"
+        for attempt in range(3):            # rosbag may close (rename) its .bag.active part mid-copy
+            try:
+                shutil.copytree(session_dir, unfinished, ignore=shutil.ignore_patterns(".*.tmp"))
+                break
+            except shutil.Error as error:
+                rospy.logwarn(f"copy {attempt + 1} of the live session folder raced rosbag: {error}")
+                shutil.rmtree(unfinished, ignore_errors=True)
+        else:
+            self.fail("the live session folder could not be copied in 3 attempts")
+        copied = self.wait_for(lambda s: True, 5.0, "a status")
+        self.assertIn(copied.phase, ("INITIAL", "GUIDING"), "the session ended before its folder was copied")
+
         os.kill(node_pid("/calculation_node"), signal.SIGKILL)
         killed = time.monotonic()
         with self.lock:
@@ -135,19 +152,6 @@ class DurabilityTest(unittest.TestCase):
         self.assertEqual(counted, sent)
         self.assertEqual(set(dropped) - {"no_contact"}, set(), f"images lost: {dropped}")
         self.assertGreaterEqual(later.images_registered - before.images_registered, sent - dropped.get("no_contact", 0))
-
-        # A copy of the folder now is an unfinished session for the resume:=<folder> launch below.
-        unfinished = self.folder / "unfinished"
-        for attempt in range(3):            # rosbag may close (rename) its .bag.active part mid-copy
-            try:
-                shutil.copytree(session_dir, unfinished, ignore=shutil.ignore_patterns(".*.tmp"))
-                break
-            except shutil.Error as error:
-                rospy.logwarn(f"copy {attempt + 1} of the live session folder raced rosbag: {error}")
-                shutil.rmtree(unfinished, ignore_errors=True)
-        else:
-            self.fail("the live session folder could not be copied in 3 attempts")
-        copied = self.wait_for(lambda s: True, 5.0, "a status")
 
         done = self.wait_for(lambda s: s.phase == "DONE", 300.0, "DONE after the restart")
         summary = json.loads((results / "summary.json").read_text())

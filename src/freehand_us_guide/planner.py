@@ -1051,9 +1051,10 @@ def describe(kind: PathKind, poses: np.ndarray, normals: np.ndarray | None = Non
         axis = "x" if abs(delta[0]) >= abs(delta[1]) else "y"
         sign = "+" if delta[0 if axis == "x" else 1] >= 0 else "−"
         tilt = math.degrees(tilt_angle(poses[0], normals[0]))
+        tilted = f"tilted {tilt:+.0f}° about the contact line" if round(tilt) else ""
         if len(poses) == 1:                     # a sweep cut to its anchor: one image plane to take
-            return "hold the probe still" + (f", tilted {tilt:+.0f}° about the contact line" if round(tilt) else "")
-        held = f", probe held tilted {tilt:+.0f}° about the contact line" if round(tilt) else ""
+            return "hold the probe still" + (f", {tilted}" if tilted else "")
+        held = f", probe held {tilted}" if tilted else ""
         return f"linear sweep: {np.linalg.norm(delta) * 1000:.0f} mm along {sign}{axis}{held}"
     if kind == PathKind.REFINE:
         return "refine: hold the probe along the blurred surface's normal"

@@ -41,10 +41,11 @@ def fatal(message: str) -> None:
     raise SystemExit(2)
 
 
-def wait_for_subscribers(publisher: rospy.Publisher, node: str, timeout: float, what: str) -> bool:
+def wait_for_subscribers(publisher: rospy.Publisher, node: str, timeout: float, what: str) -> None:
     """Wait (up to ``timeout`` s) until ``node`` ("": anyone) subscribes to ``publisher``'s topic and
     every subscriber the master knows is connected, so that no frame goes out before
-    calculation_node listens (a topic keeps nothing for late subscribers). False on timeout."""
+    calculation_node listens (a topic keeps nothing for late subscribers); warn and go on
+    (``what``) on timeout."""
     import rosgraph
     topic = publisher.resolved_name
     wanted = rospy.resolve_name(node) if node else ""
@@ -57,12 +58,11 @@ def wait_for_subscribers(publisher: rospy.Publisher, node: str, timeout: float, 
             subscribers = []
         if subscribers and (not wanted or wanted in subscribers) \
                 and publisher.get_num_connections() >= len(subscribers):
-            return True
+            return
         time.sleep(0.05)
     if not rospy.is_shutdown():
         rospy.logwarn(f"{rospy.get_name()}: {wanted or 'nobody'} did not subscribe to {topic} within "
                       f"{timeout:.0f} s; {what} anyway")
-    return False
 
 
 def level_rotation(probe_poses: np.ndarray) -> np.ndarray:

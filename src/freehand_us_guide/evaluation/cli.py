@@ -65,6 +65,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--report-only", action="store_true", help="no sessions: rebuild the report from runs.json")
     parser.add_argument("--rescore", action="store_true",
                         help="with --report-only: score the successful runs again from their folders first")
+    parser.add_argument("--predictions", action="store_true",
+                        help="no sessions, no report: per --out and --also folder, how much of what the planner "
+                             "predicted each guided path would reveal it did (from the runs' saved maps)")
     parser.add_argument("--also", nargs="+", default=[], metavar="DIR",
                         help="more --out folders whose runs.json the report merges in (read only; a run in "
                         "several: the successful one, then the one finished last)")
@@ -126,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     runs_path = out / "runs.json"
     records: dict = json.loads(runs_path.read_text()) if runs_path.exists() else {}
+    if args.predictions:
+        return _print_predictions([out, *map(pathlib.Path, args.also)])
     if not args.report_only:
         from . import runner
 
@@ -191,4 +196,32 @@ def main(argv: list[str] | None = None) -> int:
     failed = sum(r["status"] != "ok" for r in merged)
     print(f"evaluate: {len(merged) - failed} runs ok, {failed} failed; every run of the report in "
           f"{out / 'plots' / 'runs.json'}")
+    return 0
+
+
+def _print_predictions(folders: list[pathlib.Path]) -> int:
+    """Predicted against revealed voxels per path kind, for each folder's runs (evaluation.prediction)."""
+    from ..planner import Planner
+    from ..probe import ProbeSetup
+    from ..ros.params import calculation_config
+    from . import prediction, runner
+
+    probe = ProbeSetup.from_mapping(yaml.safe_load((runner.package_dir() / "config/probe.yaml").read_text()))
+    for folder in folders:
+        path = folder.resolve() / "runs.json"
+        if not path.exists():
+            print(f"evaluate: --predictions: no {path}", file=sys.stderr)
+            return 2
+        rows = []
+        for record in json.loads(path.read_text()).values():
+            run_dir = pathlib.Path(record["run_dir"])
+            if record["status"] != "ok" or not (run_dir / "maps").is_dir():
+                continue
+            node = calculation_config(yaml.safe_load((run_dir / "guide.yaml").read_text()) or {})
+            rows += prediction.run_predictions(run_dir, Planner(probe.image, node.planner))
+        for kind, row in prediction.summarize(rows).items():
+            print(f"{folder}: {kind}: {row['paths']} paths, {row['predicted']} voxels predicted "
+                  f"({row['predicted_priority']} priority), {row['new']} revealed ({row['new_per_predicted']:.2f} "
+                  f"of the predicted count); of the predicted revealed: {row['hit_share']:.2f} "
+                  f"(priority {row['priority_hit_share']:.2f}, others {row['other_hit_share']:.2f})")
     return 0

@@ -194,6 +194,18 @@ def test_a_simulated_operator_completes_paths_despite_hand_noise_and_tracker_dri
     assert progress.complete
 
 
+def test_the_last_waypoint_counts_only_within_a_few_waypoints_of_the_probe():
+    """A 40 mm sweep at 1 mm steps: 5 mm before its end the probe is within position_tolerance
+    of the end, but the sweep is not done (counted from there, its last 5 mm went unimaged)."""
+    poses = [make_pose(np.eye(3), [x, 0, -0.1]) for x in np.linspace(-0.02, 0.02, 41)]
+    progress = PathProgress(ScanPath(id=1, kind=PathKind.LINEAR, poses=poses, anchor=poses[20]))
+    for pose in poses[:-5]:
+        progress.update(pose)
+    assert progress.fraction > 0.8 and not progress.reached[-1] and not progress.complete
+    progress.update(poses[-4])                         # 3 waypoints (PathProgress.bridge) from the end
+    assert progress.reached[-1] and progress.complete
+
+
 def test_drift_along_the_path_does_not_hide_its_first_waypoint():
     poses = [make_pose(np.eye(3), [x, 0, -0.1]) for x in np.linspace(-0.03, 0.03, 31)]
     progress = PathProgress(ScanPath(id=1, kind=PathKind.LINEAR, poses=poses, anchor=poses[15]))

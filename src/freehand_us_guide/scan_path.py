@@ -60,9 +60,12 @@ class CompletionConfig:
     Euclidean check because tracking errors tripped it). A waypoint counts as reached when it is
     the waypoint nearest to the tracked probe and within ``position_tolerance`` and
     ``angle_tolerance`` of it; "nearest" keeps a probe that rests at one end of a short sweep
-    from ticking off the whole sweep at once. An end waypoint also counts when the probe is
-    within tolerance of it and nearer to it, in waypoints, than to the other end: drift along
-    the path may keep the end from ever being the nearest waypoint.
+    from ticking off the whole sweep at once. The first waypoint also counts when the probe is
+    within tolerance of it and nearer to it, in waypoints, than to the other end, and the last
+    one when the nearest waypoint is within ``PathProgress.bridge`` of it: drift along the path
+    may keep an end from ever being the nearest waypoint. The last one is held closer because
+    the next path is planned as soon as it counts: counted from 8 mm away, sweeps ended a median
+    0.93 s (about 7 mm) before the simulated hand reached their end (docs/evaluation.md).
     """
 
     position_tolerance: float = 0.008   # m
@@ -94,7 +97,7 @@ class PathProgress:
         last = len(within) - 1
         if within[0] and nearest <= last - nearest:
             self.reached[0] = True
-        if within[last] and last - nearest <= nearest:
+        if within[last] and last - nearest <= min(nearest, self.bridge):
             self.reached[last] = True
         if not within[nearest]:
             return

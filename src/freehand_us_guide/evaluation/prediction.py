@@ -47,16 +47,24 @@ def run_predictions(run_dir: pathlib.Path, planner: Planner) -> list[dict]:
     maps before and after were saved."""
     summary = json.loads((run_dir / "summary.json").read_text())
     paths = np.load(run_dir / "paths.npz")
+    loaded: dict[int, VoxelMap] = {}        # the map after path k is the one before path k + 1: read once
+
+    def map_after(number: int) -> VoxelMap:
+        if number not in loaded:
+            loaded.clear()
+            loaded[number] = load_map(run_dir / "maps" / f"map_after_path_{number:03d}.npz")
+        return loaded[number]
+
     rows = []
     for record in summary["paths"]:
         number = record["id"]
-        before, after = (run_dir / "maps" / f"map_after_path_{k:03d}.npz" for k in (number - 1, number))
         key = f"path_{number:03d}"
         kind = path_kind(record["kind"], paths[key]) if key in paths else None
-        if kind is None or not before.exists() or not after.exists():
+        if kind is None or not all((run_dir / "maps" / f"map_after_path_{k:03d}.npz").exists()
+                                   for k in (number - 1, number)):
             continue
-        rows.append({"id": number, "kind": kind,
-                     **path_prediction(planner, load_map(before), load_map(after), paths[key])})
+        before = map_after(number - 1)
+        rows.append({"id": number, "kind": kind, **path_prediction(planner, before, map_after(number), paths[key])})
     return rows
 
 
